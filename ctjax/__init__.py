@@ -1,2 +1,95 @@
-"""ctjax: differentiable kinematics and dynamics of the CT-3RPRS parallel robot, in JAX."""
+"""ctjax: differentiable kinematics and dynamics of the CT-3RPRS parallel robot, in JAX.
+
+Importing ctjax switches JAX to float64 (``jax_enable_x64``); every result is float64.
+The public API is re-exported here; import ``ctjax``, not its private modules.
+Conventions (frames, coordinate order, units, body table) follow ``shared/MODEL.md``.
+"""
+
 from ctjax import _config  # noqa: F401  (enables float64 before anything else)
+from ctjax._config import PrecisionError, ensure_x64
+from ctjax.dynamics import (
+    ReducedModel,
+    body_jacobians,
+    body_velocities,
+    coriolis_matrix,
+    coriolis_vector,
+    forward_dynamics_lagrange,
+    gravity_vector,
+    kinetic_energy,
+    mass_matrix,
+    mass_matrix_dot,
+    mass_matrix_hessian,
+    multipliers,
+    potential_energy,
+    reduced_matrices,
+    reduced_model,
+)
+from ctjax.geometry import (
+    ACTIVE_NAMES,
+    BODY_NAMES,
+    COORD_NAMES,
+    PASSIVE_NAMES,
+    body_inertias,
+    body_masses,
+    body_poses,
+    constraint_residual,
+    euler_to_matrix,
+    home_configuration,
+    joint_points,
+)
+from ctjax.inverse_dynamics import (
+    METHODS,
+    InverseDynamicsResult,
+    follow_path,
+    inverse_dynamics,
+    inverse_dynamics_path,
+    kinematic_state,
+)
+from ctjax.kinematics import (
+    KinematicsError,
+    KinematicsSolution,
+    constraint_drift,
+    constraint_jacobian,
+    end_effector_jacobian,
+    forward_kinematics,
+    inverse_kinematics,
+    null_space,
+    null_space_dot,
+    null_space_drift,
+    passive_jacobian,
+    singularity_measure,
+    split_jacobian,
+)
+from ctjax.params import Params, ParamsError, ParamsWarning, stack_params
+from ctjax.trajectories import PATHS
+from ctjax.virtual_work import (
+    body_accelerations,
+    body_wrenches,
+    forward_dynamics,
+    generalized_inertial_forces,
+    reduced_model_fast,
+)
+
+__all__ = [
+    "ACTIVE_NAMES", "BODY_NAMES", "COORD_NAMES", "PASSIVE_NAMES", "METHODS", "PATHS",
+    "Params", "ParamsError", "ParamsWarning", "PrecisionError", "KinematicsError",
+    "KinematicsSolution", "InverseDynamicsResult", "ReducedModel",
+    "stack_params", "ensure_x64",
+    # geometry
+    "body_poses", "body_masses", "body_inertias", "joint_points", "constraint_residual",
+    "euler_to_matrix", "home_configuration",
+    # kinematics
+    "constraint_jacobian", "split_jacobian", "passive_jacobian", "end_effector_jacobian",
+    "null_space", "null_space_dot", "null_space_drift", "constraint_drift",
+    "singularity_measure", "forward_kinematics", "inverse_kinematics",
+    # dynamics
+    "body_velocities", "body_jacobians", "kinetic_energy", "potential_energy",
+    "mass_matrix", "mass_matrix_hessian", "mass_matrix_dot", "coriolis_vector",
+    "coriolis_matrix", "gravity_vector", "multipliers", "reduced_model", "reduced_matrices",
+    "forward_dynamics_lagrange",
+    # virtual work
+    "body_accelerations", "body_wrenches", "generalized_inertial_forces",
+    "reduced_model_fast", "forward_dynamics",
+    # inverse dynamics along motions
+    "kinematic_state", "inverse_dynamics", "follow_path", "inverse_dynamics_path",
+]

@@ -288,28 +288,30 @@ def constraint_residual(params: Params, q: jax.Array) -> jax.Array:
     return jnp.concatenate([constraint_lower(params, q), constraint_upper(params, q)])
 
 
-def home_configuration(params: Params, b: float | jax.Array = 0.35) -> jax.Array:
+def home_configuration(
+    params: Params, b: float | jax.Array = 0.35, *, check: bool = True
+) -> jax.Array:
     """The MODEL.md home pose ``q`` (24,): beta = 0, all ``b_i = b`` (m), P and Q level.
 
     ``cos(au) = (b − r_Q)/l_u``, ``cos(ad) = (b − r_o)/l_d``, links inwards, upper links
-    up and lower links down.  Raises ``ValueError`` when ``b`` cannot assemble.
+    up and lower links down.  With ``check`` (the default, needs a concrete ``b``) a
+    ``b`` that cannot assemble raises ``ValueError``; without it (jit-safe) the cosines
+    are clipped, and a Newton solve started there reports non-convergence.
     """
     b = jnp.asarray(b, dtype=jnp.float64)
     cu = (b - params.r_Q) / params.l_u
     cd = (b - params.r_o) / params.l_d
-    if not isinstance(b, jax.core.Tracer) and not isinstance(cu, jax.core.Tracer):
-        if not (abs(float(cu)) <= 1 and abs(float(cd)) <= 1):
-            raise ValueError(
-                f"home pose with b = {float(b)} m does not assemble: needs |b - r_Q| <= l_u "
-                f"and |b - r_o| <= l_d"
-            )
-    au = jnp.arccos(cu)
-    ad = jnp.arccos(cd)
+    if check and not (abs(float(cu)) <= 1 and abs(float(cd)) <= 1):
+        raise ValueError(
+            f"home pose with b = {float(b)} m does not assemble: needs |b - r_Q| <= l_u "
+            "and |b - r_o| <= l_d"
+        )
+    au = jnp.arccos(jnp.clip(cu, -1.0, 1.0))
+    ad = jnp.arccos(jnp.clip(cd, -1.0, 1.0))
     yP = params.h_s + params.h_r + params.l_d * jnp.sin(ad)
     yQ = yP + params.h_r + params.l_u * jnp.sin(au) + params.h_s
     z = jnp.zeros(())
-    pose_Q = jnp.stack([z, yQ, z, z, z, z])
-    pose_P = jnp.stack([z, yP, z, z, z, z])
     return jnp.concatenate([
-        pose_Q, pose_P, jnp.full(3, au), jnp.full(3, ad), jnp.zeros(3), jnp.full(3, b)
+        jnp.stack([z, yQ, z, z, z, z]), jnp.stack([z, yP, z, z, z, z]),
+        jnp.full(3, au), jnp.full(3, ad), jnp.zeros(3), jnp.full(3, b),
     ])

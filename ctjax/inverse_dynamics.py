@@ -1,0 +1,141 @@
+"""Inverse dynamics: actuator efforts and joint reactions along a motion.
+
+Two independent formulations, which agree to round-off (tested):
+
+* ``"lagrange"``: Eq. 30, ``F̄ = (M q̈ + C q̇ + G)_a + J_aᵀ λ`` with
+  ``λ = −J_p⁻ᵀ (M q̈ + C q̇ + G)_p`` (energies → autodiff, ``ctjax.dynamics``);
+* ``"virtual-work"``: Eq. 40, ``F̄ = −Σ_b J̃_bᵀ W_b`` (per-body Newton–Euler wrenches,
+  ``ctjax.virtual_work``); ``λ`` from the same passive-row balance.
+
+A motion is given by the actuators ``Xa(t)`` and their first two derivatives; the
+passive coordinates come from forward kinematics, warm-started row by row.
+"""
+
+from __future__ import annotations
+
+from functools import partial
+from typing import Literal, NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+from ctjax._config import ensure_x64
+from ctjax.dynamics import coriolis_vector, gravity_vector, mass_matrix, multipliers
+from ctjax.kinematics import (
+    KinematicsSolution,
+    forward_kinematics,
+    null_space,
+    null_space_drift,
+    split_jacobian,
+)
+from ctjax.params import Params
+from ctjax.virtual_work import generalized_inertial_forces
+
+__all__ = [
+    "Method", "METHODS", "kinematic_state", "inverse_dynamics", "follow_path",
+    "InverseDynamicsResult", "inverse_dynamics_path",
+]
+
+Method = Literal["lagrange", "virtual-work"]
+METHODS: tuple[str, ...] = ("lagrange", "virtual-work")
+_CONTINUATION_STEPS = 32
+
+
+def kinematic_state(params: Params, q: jax.Array, xad: jax.Array, xadd: jax.Array):
+    """``(q̇, q̈)`` (24,) each from a closed ``q`` and the actuator rates (Eq. 31).
+
+    ``q̇ = N Ẋa``, ``q̈ = N Ẍa + Ṅ Ẋa``.
+    """
+    N = null_space(params, q)
+    qd = N @ xad
+    return qd, N @ xadd + null_space_drift(params, q, qd)
+
+
+def inverse_dynamics(
+    params: Params, q: jax.Array, xad: jax.Array, xadd: jax.Array, method: Method = "virtual-work"
+) -> tuple[jax.Array, jax.Array]:
+    """Efforts ``F̄ = [T1..3, F1..3]`` (6,) (N·m, N) and multipliers ``λ`` (18,) (N).
+
+    ``q`` (24,) a closed configuration, ``xad``/``xadd`` (6,) actuator rates and
+    accelerations.  ``method`` is ``"lagrange"`` (Eq. 30) or ``"virtual-work"`` (Eq. 40).
+    """
+    qd, qdd = kinematic_state(params, q, xad, xadd)
+    if method == "lagrange":
+        h = mass_matrix(params, q) @ qdd + coriolis_vector(params, q, qd) + gravity_vector(params, q)
+    elif method == "virtual-work":
+        h = generalized_inertial_forces(params, q, qd, qdd)
+    else:
+        raise ValueError(f"unknown inverse-dynamics method {method!r}; use one of {METHODS}")
+    lam = multipliers(params, q, h)
+    _, Ja = split_jacobian(params, q)
+    return h[18:] + Ja.T @ lam, lam
+
+
+def follow_path(params: Params, xa: jax.Array, guess: jax.Array | None = None) -> KinematicsSolution:
+    """Forward kinematics along rows of actuator values ``xa`` (T, 6), warm-started.
+
+    Starts from ``guess`` (18,) or, by default, from the MODEL.md home pose at the mean
+    of the first row's ``b`` and walks a straight line in actuator space to the first
+    row (continuation), so that a first row far from home still assembles.
+    """
+    xa = jnp.asarray(xa, dtype=jnp.float64)
+    if guess is None:
+        home = forward_kinematics(params, jnp.concatenate([jnp.zeros(3), jnp.full(3, jnp.mean(xa[0, 3:]))]))
+        s = jnp.linspace(0.0, 1.0, _CONTINUATION_STEPS)[:, None]
+        ramp = home.xa[None] * (1 - s) + xa[0][None] * s
+        guess = _scan_fk(params, ramp, home.xp).xp[-1]
+    return _scan_fk(params, xa, guess)
+
+
+def _scan_fk(params: Params, xa: jax.Array, guess: jax.Array) -> KinematicsSolution:
+    def step(xp, a):
+        sol = forward_kinematics(params, a, xp)
+        # Keep the last good guess so that one failed row does not poison the rest.
+        return jnp.where(sol.converged, sol.xp, xp), sol
+
+    _, sols = jax.lax.scan(step, guess, xa)
+    return sols
+
+
+class InverseDynamicsResult(NamedTuple):
+    """Inverse dynamics along a motion of ``T`` rows.
+
+    ``efforts`` (T, 6) ``[T1, T2, T3, F1, F2, F3]`` (N·m, N); ``q`` (T, 24);
+    ``lam`` (T, 18) (N); ``residual`` (T,) loop-closure max-norm (m); ``converged`` (T,).
+    """
+
+    efforts: jax.Array
+    q: jax.Array
+    lam: jax.Array
+    residual: jax.Array
+    converged: jax.Array
+
+
+@partial(jax.jit, static_argnames="method")
+def _inverse_dynamics_path(params, xa, xad, xadd, method):
+    sols = follow_path(params, xa)
+    eff, lam = jax.vmap(lambda q, v, a: inverse_dynamics(params, q, v, a, method))(sols.q, xad, xadd)
+    return InverseDynamicsResult(eff, sols.q, lam, sols.residual, sols.converged)
+
+
+def inverse_dynamics_path(
+    params: Params, xa: jax.Array, xad: jax.Array, xadd: jax.Array, method: Method = "virtual-work"
+) -> InverseDynamicsResult:
+    """Efforts and reactions along a motion (jit-compiled).
+
+    Args:
+      xa, xad, xadd: actuator positions, rates, accelerations, (T, 6) each, rows in
+        time order (rad, m and their derivatives).
+      method: ``"virtual-work"`` (default, Eq. 40) or ``"lagrange"`` (Eq. 30).
+
+    Rows whose kinematics did not converge have ``converged == False``; check them
+    (``ctjax.cli`` turns them into an error naming the row).
+    """
+    ensure_x64()
+    if method not in METHODS:
+        raise ValueError(f"unknown inverse-dynamics method {method!r}; use one of {METHODS}")
+    arrays = [jnp.asarray(a, dtype=jnp.float64) for a in (xa, xad, xadd)]
+    for name, a in zip(("xa", "xad", "xadd"), arrays, strict=True):
+        if a.ndim != 2 or a.shape[1] != 6:
+            raise ValueError(f"{name} must have shape (T, 6), got {a.shape}")
+    return _inverse_dynamics_path(params, *arrays, method)
