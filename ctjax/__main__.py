@@ -1,0 +1,5 @@
+"""``python -m ctjax`` runs the command line."""
+
+from ctjax.cli import main
+
+raise SystemExit(main())
