@@ -1,0 +1,53 @@
+"""Shared fixtures: the paper's robot, a non-default robot, random reachable states."""
+
+from __future__ import annotations
+
+import warnings
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import ctjax
+
+# Random actuator values are drawn inside a margin of the planning limits, where the
+# default robot assembles and stays well away from singularities.
+_BETA_RANGE = 0.35  # rad
+_B_RANGE = (0.31, 0.45)  # m
+
+
+@pytest.fixture(scope="session")
+def params() -> ctjax.Params:
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", ctjax.ParamsWarning)  # the paper's I_Q (MODEL.md)
+        return ctjax.Params.paper()
+
+
+@pytest.fixture(scope="session")
+def params_other() -> ctjax.Params:
+    """A deliberately asymmetric robot: l_u != l_d, r_Q != r_o, other masses and COMs."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", ctjax.ParamsWarning)
+        return ctjax.Params.paper(
+            l_u=0.30, l_d=0.36, r_Q=0.20, r_o=0.26, m_Q=2.1, m_u=0.7, m_d=1.1, m_SA=0.4,
+            d_CQ=0.02, d_CRA=0.01, r_p=0.08,
+        )
+
+
+def random_actuators(n: int, seed: int = 0) -> np.ndarray:
+    rng = np.random.default_rng(seed)
+    beta = rng.uniform(-_BETA_RANGE, _BETA_RANGE, (n, 3))
+    b = rng.uniform(*_B_RANGE, (n, 3))
+    return np.concatenate([beta, b], axis=1)
+
+
+def random_states(p: ctjax.Params, n: int, seed: int = 0):
+    """``n`` closed configurations q (n, 24) with random actuator rates and accelerations."""
+    xa = random_actuators(n, seed)
+    sol = jax.vmap(lambda a: ctjax.forward_kinematics(p, a))(jnp.asarray(xa))
+    assert bool(jnp.all(sol.converged)), "random actuators must assemble"
+    rng = np.random.default_rng(seed + 1)
+    xad = rng.normal(0.0, 0.5, (n, 6)) * np.array([1, 1, 1, 0.2, 0.2, 0.2])
+    xadd = rng.normal(0.0, 2.0, (n, 6)) * np.array([1, 1, 1, 0.2, 0.2, 0.2])
+    return sol.q, jnp.asarray(xad), jnp.asarray(xadd)
