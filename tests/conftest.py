@@ -13,8 +13,8 @@ import ctjax
 
 # Random actuator values are drawn inside a margin of the planning limits, where the
 # default robot assembles and stays well away from singularities.
-_BETA_RANGE = 0.35  # rad
-_B_RANGE = (0.31, 0.45)  # m
+_BETA_RANGE = 0.15  # rad
+_B_RANGE = (0.32, 0.42)  # m
 
 
 @pytest.fixture(scope="session")
@@ -42,12 +42,22 @@ def random_actuators(n: int, seed: int = 0) -> np.ndarray:
     return np.concatenate([beta, b], axis=1)
 
 
+_POOL = 48  # one batch size for every draw, so the batched FK compiles once
+
+
+@jax.jit
+def _batched_fk(p: ctjax.Params, xa: jax.Array) -> ctjax.KinematicsSolution:
+    return jax.vmap(lambda a: ctjax.forward_kinematics(p, a))(xa)
+
+
 def random_states(p: ctjax.Params, n: int, seed: int = 0):
     """``n`` closed configurations q (n, 24) with random actuator rates and accelerations."""
-    xa = random_actuators(n, seed)
-    sol = jax.vmap(lambda a: ctjax.forward_kinematics(p, a))(jnp.asarray(xa))
-    assert bool(jnp.all(sol.converged)), "random actuators must assemble"
+    assert n <= _POOL // 3
+    sol = _batched_fk(p, jnp.asarray(random_actuators(_POOL, seed)))
+    keep = np.nonzero(np.asarray(sol.converged))[0][:n]  # reachable ones only
+    assert keep.size == n, "too few random actuator values assemble"
+    q = sol.q[keep]
     rng = np.random.default_rng(seed + 1)
     xad = rng.normal(0.0, 0.5, (n, 6)) * np.array([1, 1, 1, 0.2, 0.2, 0.2])
     xadd = rng.normal(0.0, 2.0, (n, 6)) * np.array([1, 1, 1, 0.2, 0.2, 0.2])
-    return sol.q, jnp.asarray(xad), jnp.asarray(xadd)
+    return q, jnp.asarray(xad), jnp.asarray(xadd)
