@@ -55,7 +55,8 @@ def read_table(
     Columns are found by header name (order and extra columns do not matter).  Errors
     (:class:`InputError`) name the file, the 1-based line number and the column:
     missing file or column, empty table, non-numeric or non-finite cell, and a column
-    ``increasing`` (default ``t``) that is not strictly increasing.
+    ``increasing`` (default ``t``) that is not strictly increasing.  The extra key
+    ``"_line"`` holds each row's line number in the file, for later error messages.
     """
     path = Path(path)
     if not path.is_file():
@@ -74,6 +75,7 @@ def read_table(
             )
         index = {c: header.index(c) for c in required}
         rows: list[list[float]] = []
+        line_nos: list[int] = []
         for line_no, row in enumerate(reader, start=2):
             if not row or all(not cell.strip() for cell in row):
                 continue
@@ -91,6 +93,7 @@ def read_table(
                     raise InputError(f"{path}: line {line_no}, column {c!r}: {cell!r} is not finite")
                 values.append(v)
             rows.append(values)
+            line_nos.append(line_no)
     if not rows:
         raise InputError(f"{path}: no data rows after the header")
     data = np.asarray(rows, dtype=float)
@@ -100,9 +103,11 @@ def read_table(
         if bad.size:
             k = int(bad[0])
             raise InputError(
-                f"{path}: line {k + 3}, column {increasing!r}: {out[increasing][k + 1]!r} does "
-                f"not increase from the previous row ({out[increasing][k]!r})"
+                f"{path}: line {line_nos[k + 1]}, column {increasing!r}: "
+                f"{float(out[increasing][k + 1])!r} does not increase from the previous row "
+                f"({float(out[increasing][k])!r})"
             )
+    out["_line"] = np.asarray(line_nos)
     return out
 
 

@@ -57,7 +57,7 @@ def run(args: argparse.Namespace) -> int:
     if not ok.all():
         k = int(np.argmin(ok))
         raise InputError(
-            f"{args.input}: line {k + 2}: the robot does not assemble at actuators "
+            f"{args.input}: line {table['_line'][k]}: the robot does not assemble at actuators "
             f"{dict(zip(ACTIVE_NAMES, np.round(xa[k], 6).tolist(), strict=True))} "
             f"(loop-closure residual {float(res.residual[k]):.3e} m > {ACCEPT_TOL:g} m); "
             "no output written"
@@ -65,7 +65,7 @@ def run(args: argparse.Namespace) -> int:
     eff = np.asarray(res.efforts)
     if not np.isfinite(eff).all():
         k = int(np.argmin(np.isfinite(eff).all(axis=1)))
-        raise InputError(f"{args.input}: line {k + 2}: non-finite efforts (singular "
+        raise InputError(f"{args.input}: line {table['_line'][k]}: non-finite efforts (singular "
                          "configuration?); no output written")
     cols = {"t": table["t"]}
     cols.update({n: eff[:, i] for i, n in enumerate(EFFORT_NAMES)})
