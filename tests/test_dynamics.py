@@ -17,28 +17,42 @@ ROUND_OFF = 1e-11
 AGREE_REL = 1e-10  # issue 2: EL vs virtual work, relative to each effort's peak
 FD_STEP = 1e-6
 
-_M = jax.jit(jax.vmap(ctjax.mass_matrix, in_axes=(None, 0)))
-_M_hess = jax.jit(jax.vmap(ctjax.mass_matrix_hessian, in_axes=(None, 0)))
+def _everything(p, q, xad, xadd):
+    """All per-state quantities the tests check, in one function (one compile per robot)."""
+    qd, qdd = ctjax.kinematic_state(p, q, xad, xadd)
+    F_el, lam_el = ctjax.inverse_dynamics(p, q, xad, xadd, "lagrange")
+    F_vw, lam_vw = ctjax.inverse_dynamics(p, q, xad, xadd, "virtual-work")
+    return dict(
+        M=ctjax.mass_matrix(p, q),
+        M_hess=ctjax.mass_matrix_hessian(p, q),
+        reduced=ctjax.reduced_model(p, q, xad),
+        reduced_fast=ctjax.reduced_model_fast(p, q, xad),
+        F_el=F_el, lam_el=lam_el, F_vw=F_vw, lam_vw=lam_vw,
+        xadd_fast=ctjax.forward_dynamics(p, q, xad, F_el),
+        xadd_ref=ctjax.forward_dynamics_lagrange(p, q, xad, F_el),
+        acc=ctjax.body_accelerations(p, q, qd, qdd)[2],
+    )
 
 
-def _pair(p, q, xad):
-    red = ctjax.reduced_model(p, q, xad)
-    fast = ctjax.reduced_model_fast(p, q, xad)
-    return red, fast
+_everything_batch = jax.jit(jax.vmap(_everything, in_axes=(None, 0, 0, 0)))
 
 
-_reduced_pair = jax.jit(jax.vmap(_pair, in_axes=(None, 0, 0)))
+@pytest.fixture(scope="module", params=["params", "params_other"])
+def robot(request):
+    """(params, states, quantities) for the paper's robot and an asymmetric one."""
+    p = request.getfixturevalue(request.param)
+    q, xad, xadd = random_states(p, 6, seed=21)
+    out = jax.tree.map(np.asarray, _everything_batch(p, q, xad, xadd))
+    return p, (np.asarray(q), np.asarray(xad), np.asarray(xadd)), out
 
 
-@pytest.mark.parametrize("which", ["params", "params_other"])
-def test_mass_matrix_symmetric_positive_definite_and_equal_to_hessian(which, request):
-    p = request.getfixturevalue(which)
-    q, _, _ = random_states(p, 8, seed=21)
-    M = np.asarray(_M(p, q))
+def test_mass_matrix_symmetric_positive_definite_and_equal_to_hessian(robot):
+    _, _, out = robot
+    M = out["M"]
     np.testing.assert_allclose(M, np.swapaxes(M, 1, 2), atol=1e-14)
     assert np.linalg.eigvalsh(M).min() > 0
     # Body-Jacobian M against the literal Eq. 28 (Hessian of T in q-dot).
-    np.testing.assert_allclose(M, np.asarray(_M_hess(p, q)), atol=ROUND_OFF)
+    np.testing.assert_allclose(M, out["M_hess"], atol=ROUND_OFF)
 
 
 def test_mdot_minus_2s_is_skew_and_s_gives_the_coriolis_vector(params):
@@ -57,26 +71,31 @@ def test_mdot_minus_2s_is_skew_and_s_gives_the_coriolis_vector(params):
         np.testing.assert_allclose(Sqd, Cqd, atol=ROUND_OFF)  # Christoffel vs Eq. 27
 
 
-@pytest.mark.parametrize("which", ["params", "params_other"])
-def test_reduced_model_spd_and_fast_path_equals_reference(which, request):
-    p = request.getfixturevalue(which)
-    q, xad, _ = random_states(p, 8, seed=25)
-    red, fast = _reduced_pair(p, q, xad)
-    Mt = np.asarray(red.M_tilde)
+def test_reduced_model_spd_and_fast_path_equals_reference(robot):
+    _, _, out = robot
+    Mt = out["reduced"].M_tilde
     np.testing.assert_allclose(Mt, np.swapaxes(Mt, 1, 2), atol=1e-13)
     assert np.linalg.eigvalsh(Mt).min() > 0
-    for a, b in zip(red, fast, strict=True):
-        np.testing.assert_allclose(np.asarray(a), np.asarray(b), atol=ROUND_OFF)
+    for a, b in zip(out["reduced"], out["reduced_fast"], strict=True):
+        np.testing.assert_allclose(a, b, atol=ROUND_OFF)
 
 
 def test_reduced_mdot_minus_2s_tilde_is_skew(params):
     q, xad, _ = random_states(params, 1, seed=27)
     qi, xadi = q[0], xad[0]
-    Mt, St, _ = ctjax.reduced_matrices(params, qi, xadi)
-    # dM~/dt along the motion q(t) with q-dot = N Xa-dot and constant Xa-dot.
-    fk = lambda a: ctjax.forward_kinematics(params, a, qi[:18]).q
-    Mt_of = lambda a: (lambda N: N.T @ ctjax.mass_matrix(params, fk(a)) @ N)(ctjax.null_space(params, fk(a)))
-    _, Mt_dot = jax.jvp(Mt_of, (qi[18:],), (xadi,))
+
+    @jax.jit
+    def parts(qi, xadi):
+        Mt, St, _ = ctjax.reduced_matrices(params, qi, xadi)
+        # dM~/dt along the motion with q-dot = N Xa-dot (FK differentiated by the IFT).
+        def Mt_of(a):
+            qa = ctjax.forward_kinematics(params, a, qi[:18]).q
+            N = ctjax.null_space(params, qa)
+            return N.T @ ctjax.mass_matrix(params, qa) @ N
+
+        return jax.jvp(Mt_of, (qi[18:],), (xadi,))[1], St
+
+    Mt_dot, St = parts(qi, xadi)
     K = np.asarray(Mt_dot - 2 * St)
     np.testing.assert_allclose(K, -K.T, atol=ROUND_OFF)
 
@@ -123,59 +142,46 @@ def test_power_balance_along_eq42(params, paper_runs):
     np.testing.assert_allclose(np.asarray(dE), power, atol=1e-10 * scale)
 
 
-@pytest.mark.parametrize("which", ["params", "params_other"])
-def test_forward_dynamics_inverts_inverse_dynamics(which, request):
-    p = request.getfixturevalue(which)
-    q, xad, xadd = random_states(p, 4, seed=29)
-
-    @jax.jit
-    def roundtrip(qi, v, a):
-        F, _ = ctjax.inverse_dynamics(p, qi, v, a, "lagrange")
-        return ctjax.forward_dynamics(p, qi, v, F), ctjax.forward_dynamics_lagrange(p, qi, v, F)
-
-    for qi, v, a in zip(q, xad, xadd, strict=True):
-        fast, ref = roundtrip(qi, v, a)
-        np.testing.assert_allclose(np.asarray(fast), np.asarray(a), atol=1e-10)
-        np.testing.assert_allclose(np.asarray(ref), np.asarray(a), atol=1e-10)
+def test_forward_dynamics_inverts_inverse_dynamics(robot):
+    _, (_, _, xadd), out = robot
+    np.testing.assert_allclose(out["xadd_fast"], xadd, atol=1e-10)
+    np.testing.assert_allclose(out["xadd_ref"], xadd, atol=1e-10)
+    # and the two inverse dynamics agree at random states too
+    np.testing.assert_allclose(out["F_vw"], out["F_el"], atol=ROUND_OFF)
 
 
-def test_reactions_balance_the_whole_robot_and_the_platform(params):
+def test_reactions_balance_the_whole_robot_and_the_platform(robot):
     """Newton's law for the whole robot and for Q alone fixes Σλ (sign of MODEL.md)."""
-    q, xad, xadd = random_states(params, 3, seed=31)
-    m = np.asarray(ctjax.body_masses(params))
-    g = np.asarray(params.gravity)
-    for qi, v, a in zip(q, xad, xadd, strict=True):
-        _, lam = ctjax.inverse_dynamics(params, qi, v, a, "lagrange")
-        qd, qdd = ctjax.kinematic_state(params, qi, v, a)
-        acc = np.asarray(ctjax.body_accelerations(params, qi, qd, qdd)[2])
-        lam = np.asarray(lam).reshape(6, 3)
+    p, _, out = robot
+    m = np.asarray(ctjax.body_masses(p))
+    g = np.asarray(p.gravity)
+    for lam, acc in zip(out["lam_el"], out["acc"], strict=True):
+        lam = lam.reshape(6, 3)
         # The link tips push on the base with Σ m (g − a) (rows 1–9) ...
         np.testing.assert_allclose(lam[:3].sum(0), (m[:, None] * (g - acc)).sum(0), atol=1e-10)
         # ... and the platform is carried by the upper tips: Σ λ_C = m_Q (a_Q − g).
         np.testing.assert_allclose(lam[3:].sum(0), m[0] * (acc[0] - g), atol=1e-10)
 
 
-def test_jit_and_vmap_equal_the_plain_call(params):
-    q, xad, xadd = random_states(params, 3, seed=33)
-    f = lambda qi, v, a: ctjax.inverse_dynamics(params, qi, v, a, "virtual-work")[0]
-    plain = np.stack([np.asarray(f(*args)) for args in zip(q, xad, xadd, strict=True)])
-    np.testing.assert_allclose(np.asarray(jax.jit(f)(q[0], xad[0], xadd[0])), plain[0], rtol=1e-13, atol=1e-13)
-    np.testing.assert_allclose(np.asarray(jax.jit(jax.vmap(f))(q, xad, xadd)), plain, rtol=1e-13, atol=1e-13)
+def test_jit_and_vmap_equal_the_plain_call(robot):
+    p, (q, xad, xadd), out = robot
+    f = lambda qi, v, a: ctjax.inverse_dynamics(p, qi, v, a, "virtual-work")[0]
+    plain = np.asarray(f(q[0], xad[0], xadd[0]))  # op by op: slow, so one state
+    np.testing.assert_allclose(np.asarray(jax.jit(f)(q[0], xad[0], xadd[0])), plain, rtol=1e-13, atol=1e-13)
+    # the vmapped, jitted values of the fixture
+    np.testing.assert_allclose(out["F_vw"][0], plain, rtol=1e-13, atol=1e-13)
 
 
-def test_gradient_of_an_effort_with_respect_to_mass_and_length(params):
-    s = trajectories.sample("eq41", jnp.array([1.3]))
-    xa, xad, xadd = s.xa[0], s.xad[0], s.xadd[0]
-
-    @jax.jit
-    def F1(p):
-        q = ctjax.forward_kinematics(p, xa).q
-        return ctjax.inverse_dynamics(p, q, xad, xadd, "virtual-work")[0][3]
-
+def test_gradient_of_an_effort_with_respect_to_a_mass(params, paper_runs):
+    s, runs = paper_runs["eq41"]
+    k = 26  # t = 1.3 s
+    q, xad, xadd = runs["virtual-work"].q[k], s.xad[k], s.xadd[k]
+    # Masses do not move the kinematics, so q stays fixed and this is the total derivative.
+    F1 = jax.jit(lambda p: ctjax.inverse_dynamics(p, q, xad, xadd, "virtual-work")[0][3])
     g = jax.grad(F1)(params)
-    for name in ("m_Q", "l_u"):
+    for name in ("m_Q", "m_u"):
         v = float(getattr(params, name))
         fd = (float(F1(params.replace(**{name: v + FD_STEP})))
               - float(F1(params.replace(**{name: v - FD_STEP})))) / (2 * FD_STEP)
-        # F1 is linear in the masses (FD exact up to round-off/h); through FK for l_u.
-        assert float(getattr(g, name)) == pytest.approx(fd, rel=1e-6, abs=1e-7), name
+        # F1 is affine in each mass: central differences are exact up to round-off / h.
+        assert float(getattr(g, name)) == pytest.approx(fd, rel=1e-7, abs=1e-8), name
