@@ -70,6 +70,17 @@ from ctjax.virtual_work import (
     reduced_model_fast,
 )
 
+# visualisation: workspace and singularity maps (plots live in ctjax.plots.*)
+from ctjax.workspace import (
+    REASONS,
+    SingularityWarning,
+    WorkspaceMap,
+    condition_numbers,
+    grid_axis,
+    singularity_warning,
+    workspace_map,
+)
+
 __all__ = [
     "ACTIVE_NAMES", "BODY_NAMES", "COORD_NAMES", "PASSIVE_NAMES", "METHODS", "PATHS",
     "Params", "ParamsError", "ParamsWarning", "PrecisionError", "KinematicsError",
@@ -93,3 +104,5 @@ __all__ = [
     # inverse dynamics along motions
     "kinematic_state", "inverse_dynamics", "follow_path", "inverse_dynamics_path",
 ]
+__all__ += ["REASONS", "SingularityWarning", "WorkspaceMap", "condition_numbers", "grid_axis",
+            "singularity_warning", "workspace_map"]  # visualisation

@@ -1,0 +1,119 @@
+"""Animate a motion from a CSV that ctjax wrote (GIF, or MP4 where ffmpeg exists).
+
+The CSV needs a column t (s, increasing) and either all 24 coordinates (xQ .. ad3,
+beta1 .. b3, MODEL.md names; e.g. `ctjax inverse-dynamics` output) or the 6 actuators
+beta1..3, b1..3 (rad, m; e.g. a simulation or an optimised trajectory), in which case
+forward kinematics is solved row by row, warm-started, from the home pose.  When the
+efforts T1..3 (N m) and F1..3 (N) are present they are drawn as strip charts beside
+the robot.  The condition number of J_p along the motion (the singularity map) is
+always drawn, and a warning is printed if it exceeds --cond-max.
+
+The motion is subsampled to --fps frames per second of motion time.  Nothing is
+written unless every row assembles and every frame renders.
+
+Example:
+  ctjax paper-path eq42 --output x.csv
+  ctjax inverse-dynamics --input x.csv --output eff.csv
+  ctjax animate eff.csv --output motion.gif
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from ctjax.cli._common import add_params_option, load_params
+from ctjax.cli.draw import follow_path_jit
+from ctjax.geometry import ACTIVE_NAMES, COORD_NAMES, constraint_residual
+from ctjax.io import InputError, read_table
+from ctjax.workspace import COND_MAX, singularity_warning
+
+COMMAND = "animate"
+HELP = "animate a motion CSV (robot, time stamp, efforts, cond(J_p)) as GIF or MP4"
+
+EFFORT_NAMES = ("T1", "T2", "T3", "F1", "F2", "F3")
+CLOSURE_TOL = 1e-6  # m: stored coordinates (17 digits) close the loop far better than this
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("motion", type=Path, metavar="RESULT.csv",
+                   help="CSV with t and either the 24 coordinates or the 6 actuators")
+    add_params_option(p)
+    p.add_argument("--output", required=True, type=Path, metavar="motion.gif",
+                   help=".gif (Pillow) or .mp4 (needs ffmpeg)")
+    p.add_argument("--fps", type=float, default=20.0,
+                   help="frames per second of motion time (default 20)")
+    p.add_argument("--dpi", type=int, default=80, help="resolution (default 80)")
+    p.add_argument("--cond-max", type=float, default=COND_MAX,
+                   help=f"warn above this cond(J_p) (default {COND_MAX:g})")
+    p.add_argument("--quiet", action="store_true", help="no progress line")
+
+
+def read_motion(params, path: Path):
+    """``(t (T,), q (T, 24), efforts (T, 6) or None)`` from a motion CSV (see module doc)."""
+    if not path.is_file():
+        raise InputError(f"{path}: no such file")
+    with path.open(newline="") as fh:
+        header = [h.strip() for h in next(csv.reader(fh), [])]
+    has_q = all(c in header for c in COORD_NAMES)
+    has_xa = all(c in header for c in ACTIVE_NAMES)
+    if "t" not in header or not (has_q or has_xa):
+        raise InputError(
+            f"{path}: needs a column t and either the 24 coordinates {list(COORD_NAMES)} or "
+            f"the 6 actuators {list(ACTIVE_NAMES)}; the header has {header}")
+    has_eff = all(c in header for c in EFFORT_NAMES)
+    cols = ("t", *(COORD_NAMES if has_q else ACTIVE_NAMES), *(EFFORT_NAMES if has_eff else ()))
+    table = read_table(path, cols)
+    t = table["t"]
+    if has_q:
+        q = np.column_stack([table[c] for c in COORD_NAMES])
+        res = np.asarray(_residuals(params, q))
+        bad = np.nonzero(~(res <= CLOSURE_TOL))[0]
+        if bad.size:
+            k = int(bad[0])
+            raise InputError(
+                f"{path}: line {k + 2}: the coordinates do not close the loops (residual "
+                f"{res[k]:.3e} m > {CLOSURE_TOL:g} m): not a configuration of this robot "
+                "(other --params?)")
+    else:
+        xa = np.column_stack([table[c] for c in ACTIVE_NAMES])
+        sol = follow_path_jit(params, xa)
+        ok = np.asarray(sol.converged)
+        if not ok.all():
+            k = int(np.argmin(ok))
+            raise InputError(
+                f"{path}: line {k + 2}: the robot does not assemble at actuators "
+                f"{dict(zip(ACTIVE_NAMES, np.round(xa[k], 6).tolist(), strict=True))} "
+                f"(loop-closure residual {float(np.asarray(sol.residual)[k]):.3e} m)")
+        q = np.asarray(sol.q)
+    eff = np.column_stack([table[c] for c in EFFORT_NAMES]) if has_eff else None
+    return t, q, eff
+
+
+@jax.jit
+def _residuals(params, q):
+    """Max-norm loop-closure residual per row of ``q`` (T, 24), m."""
+    return jax.vmap(lambda qq: jnp.max(jnp.abs(constraint_residual(params, qq))))(q)
+
+
+def run(args: argparse.Namespace) -> int:
+    from ctjax.plots.animation import animate_motion, print_progress, writer_for
+
+    params = load_params(args.params)
+    writer_for(args.output, args.fps if args.fps > 0 else 1.0)  # check the format first
+    if not args.fps > 0:
+        raise ValueError(f"--fps must be positive, got {args.fps}")
+    t, q, eff = read_motion(params, args.motion)
+    cond = singularity_warning(params, q, args.cond_max, t=t, what=str(args.motion))
+    n = animate_motion(params, t, q, args.output, efforts=eff, cond=cond,
+                       cond_max=args.cond_max, fps=args.fps, dpi=args.dpi,
+                       title=args.motion.name,
+                       progress=None if args.quiet else print_progress)
+    print(f"wrote {args.output}: {n} frames at {args.fps:g} fps from {len(t)} rows "
+          f"(t = {t[0]:.4g} .. {t[-1]:.4g} s); max cond(J_p) = {np.nanmax(cond):.4g}")
+    return 0

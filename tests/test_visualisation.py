@@ -1,0 +1,310 @@
+"""Drawing, animation, workspace and singularity maps (issue 7).
+
+Checks compare with something independent of the code under test: the MODEL.md
+closed-form home pose and joint formulas, the triangle inequality on each leg's
+chain (an exact reach bound), a finite-difference J_p, the frame count a given fps
+implies, and the files read back (PIL) rather than just produced.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+import warnings
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+import pytest  # noqa: E402
+from PIL import Image  # noqa: E402
+
+import ctjax  # noqa: E402
+from ctjax.cli import main as cli_main  # noqa: E402
+from ctjax.geometry import constraint_residual  # noqa: E402
+from ctjax.plots.animation import frame_indices  # noqa: E402
+from ctjax.plots.robot import draw_robot, from_plot, robot_geometry  # noqa: E402
+from ctjax.workspace import (  # noqa: E402
+    NO_ASSEMBLY,
+    REACHABLE,
+    SingularityWarning,
+    condition_numbers,
+    grid_axis,
+    singularity_warning,
+    workspace_map,
+)
+
+GEOM_TOL = 1e-12   # m: drawn coordinates are copies of computed ones (round-off only)
+CLOSE_TOL = 1e-9   # m: loop closure of a converged solve (ctjax ACCEPT_TOL)
+HOME_TOL = 1e-9    # m, rad: Newton solution vs the MODEL.md closed form
+FD_COND_TOL = 1e-5  # relative: central differences of J_p, step 1e-6 (error ~1e-10)
+GAMMA = (0.0, 2 * math.pi / 3, -2 * math.pi / 3)
+
+
+@pytest.fixture(scope="module")
+def params():
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", ctjax.ParamsWarning)  # the paper's own I_Q
+        return ctjax.Params.paper()
+
+
+def ry(a):
+    c, s = math.cos(a), math.sin(a)
+    return np.array([[c, 0, s], [0, 1, 0], [-s, 0, c]])
+
+
+def model_home(p, b=0.35):
+    """MODEL.md 'Home pose', written out independently of ctjax.geometry."""
+    au = math.acos((b - float(p.r_Q)) / float(p.l_u))
+    ad = math.acos((b - float(p.r_o)) / float(p.l_d))
+    yP = float(p.h_s + p.h_r) + float(p.l_d) * math.sin(ad)
+    yQ = yP + float(p.h_r) + float(p.l_u) * math.sin(au) + float(p.h_s)
+    A = np.array([ry(g) @ [0, float(p.h_s), float(p.r_o)] for g in GAMMA])
+    C = np.array([ry(g) @ [0, -float(p.h_s), float(p.r_Q)] for g in GAMMA]) + [0, yQ, 0]
+    return dict(au=au, ad=ad, yP=yP, yQ=yQ, A=A, C=C)
+
+
+def drawn(ax):
+    """World coordinates that the axes hold: gid -> (k, 3) for lines and markers."""
+    out = {}
+    for ln in ax.lines:
+        out[ln.get_gid()] = from_plot(np.column_stack(ln.get_data_3d()))
+    for coll in ax.collections:
+        if coll.get_gid():
+            out[coll.get_gid()] = from_plot(np.column_stack(coll._offsets3d))
+    return out
+
+
+# ------------------------------------------------------------------ drawing
+def test_drawing_places_joints_where_kinematics_says(params):
+    xa = np.array([0.2, -0.1, 0.15, 0.31, 0.37, 0.43])
+    sol = ctjax.forward_kinematics(params, xa).check()
+    q = np.asarray(sol.q)
+    fig = plt.figure()
+    ax = fig.add_subplot(projection="3d")
+    draw_robot(ax, params, q)
+    d = drawn(ax)
+    plt.close(fig)
+    jp = ctjax.joint_points(params, q)
+    for name in ("A", "C", "hinge_u", "hinge_d", "revolute"):
+        np.testing.assert_allclose(d[name], np.asarray(getattr(jp, name)), atol=GEOM_TOL)
+    for i in range(3):
+        n = str(i + 1)
+        up, lo, car = d["upper_link_" + n], d["lower_link_" + n], d["carriage_" + n]
+        np.testing.assert_allclose(up, np.stack([jp.hinge_u[i], jp.tip_u[i]]), atol=GEOM_TOL)
+        np.testing.assert_allclose(lo, np.stack([jp.hinge_d[i], jp.tip_d[i]]), atol=GEOM_TOL)
+        # the drawn chain is closed: link tips on the spherical joints
+        np.testing.assert_allclose(up[1], d["C"][i], atol=CLOSE_TOL)
+        np.testing.assert_allclose(lo[1], d["A"][i], atol=CLOSE_TOL)
+        # drawn link lengths and hinge spacing are the robot's (Table 3)
+        assert abs(np.linalg.norm(up[1] - up[0]) - float(params.l_u)) < CLOSE_TOL
+        assert abs(np.linalg.norm(lo[1] - lo[0]) - float(params.l_d)) < CLOSE_TOL
+        assert abs(np.linalg.norm(car[2] - car[0]) - 2 * float(params.h_r)) < CLOSE_TOL
+        # the carriage sits on its rail at distance b_i from P's centre
+        assert abs(np.linalg.norm(car[1] - q[6:9]) - xa[3 + i]) < CLOSE_TOL
+
+
+def test_drawing_at_home_matches_model_md(params):
+    q = np.asarray(ctjax.home_configuration(params, 0.35))
+    geo = robot_geometry(params, q)
+    ref = model_home(params)
+    np.testing.assert_allclose(geo.points["A"], ref["A"], atol=HOME_TOL)
+    np.testing.assert_allclose(geo.points["C"], ref["C"], atol=HOME_TOL)
+    # y is up: the drawing's vertical (plot z) coordinate is world y
+    fig = plt.figure()
+    ax = fig.add_subplot(projection="3d")
+    draw_robot(ax, params, q)
+    (plat,) = [c for c in ax.collections if c.get_gid() == "C"]
+    np.testing.assert_allclose(np.asarray(plat._offsets3d[2]), ref["C"][:, 1], atol=HOME_TOL)
+    plt.close(fig)
+
+
+def test_draw_command_writes_a_readable_png(params, tmp_path):
+    out = tmp_path / "robot.png"
+    assert cli_main(["draw", "--actuators", "0.1,0,-0.1,0.33,0.36,0.40",
+                     "--output", str(out)]) == 0
+    im = np.asarray(Image.open(out).convert("L"))
+    assert im.shape == (768, 768)  # 6.4 in x 120 dpi
+    assert im.min() < 80 and im.max() > 240  # drawn lines on a light background
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["robot.png"]  # no temp files
+
+
+# -------------------------------------------------------------- bad arguments
+def _only(tmp_path, *names):
+    return sorted(p.name for p in tmp_path.iterdir()) == sorted(names)
+
+
+def test_draw_rejects_a_configuration_that_does_not_assemble(tmp_path, capsys):
+    out = tmp_path / "robot.png"
+    # b = 0.9 m: |b - r_o| = 0.66 m > l_d = 0.33 m, the lower links cannot reach the base
+    assert cli_main(["draw", "--actuators", "0,0,0,0.9,0.9,0.9", "--output", str(out)]) == 2
+    assert "does not assemble" in capsys.readouterr().err
+    assert _only(tmp_path)
+    assert cli_main(["draw", "--actuators", "0,0.1", "--output", str(out)]) == 2
+    assert "--actuators" in capsys.readouterr().err
+    assert _only(tmp_path)
+
+
+def _write_csv(path, columns):
+    names = list(columns)
+    with path.open("w", newline="") as fh:
+        w = csv.writer(fh)
+        w.writerow(names)
+        for row in zip(*columns.values(), strict=True):
+            w.writerow([repr(float(v)) for v in row])
+
+
+def test_animate_rejects_bad_input(tmp_path, capsys):
+    gif = tmp_path / "m.gif"
+    assert cli_main(["animate", str(tmp_path / "nope.csv"), "--output", str(gif)]) == 2
+    assert "no such file" in capsys.readouterr().err
+    bad = tmp_path / "bad.csv"
+    _write_csv(bad, {"t": [0, 1], "beta1": [0, 0], "foo": [1, 2]})
+    assert cli_main(["animate", str(bad), "--output", str(gif)]) == 2
+    assert "needs a column t and either" in capsys.readouterr().err
+    far = tmp_path / "far.csv"  # second row cannot assemble (b = 0.9 m)
+    cols = {"t": [0.0, 0.1], "beta1": [0, 0], "beta2": [0, 0], "beta3": [0, 0],
+            "b1": [0.35, 0.9], "b2": [0.35, 0.9], "b3": [0.35, 0.9]}
+    _write_csv(far, cols)
+    assert cli_main(["animate", str(far), "--output", str(gif)]) == 2
+    err = capsys.readouterr().err
+    assert "line 3" in err and "does not assemble" in err
+    assert cli_main(["animate", str(far), "--output", str(tmp_path / "m.avi")]) == 2
+    assert "unknown animation format" in capsys.readouterr().err
+    assert _only(tmp_path, "bad.csv", "far.csv")
+
+
+# ------------------------------------------------------------------ animation
+def test_animation_has_the_expected_frames(params, tmp_path):
+    t = np.linspace(0.0, 0.5, 11)  # rows every 0.05 s
+    xa = np.asarray(ctjax.trajectories.sample("eq41", t).xa)
+    cols = {"t": t}
+    cols.update({n: xa[:, i] for i, n in enumerate(ctjax.ACTIVE_NAMES)})
+    cols.update({n: np.sin(t + i) for i, n in enumerate(("T1", "T2", "T3", "F1", "F2", "F3"))})
+    src = tmp_path / "motion.csv"
+    _write_csv(src, cols)
+    gif = tmp_path / "motion.gif"
+    assert cli_main(["animate", str(src), "--output", str(gif), "--fps", "10", "--quiet"]) == 0
+    # 10 fps over 0.5 s of motion: frames at 0, 0.1, ..., 0.5 s
+    expected = math.floor(0.5 * 10) + 1
+    with Image.open(gif) as im:
+        assert im.n_frames == expected
+        frames = []
+        for k in range(im.n_frames):
+            im.seek(k)
+            frames.append(np.asarray(im.convert("L"), dtype=float))
+    assert frames[0].shape == (480, 880)  # 11 x 6 in at 80 dpi
+    assert all(f.min() < 80 and f.max() > 240 for f in frames)  # not blank
+    assert np.abs(frames[-1] - frames[0]).mean() > 0.1  # the robot and the cursor move
+    assert _only(tmp_path, "motion.csv", "motion.gif")
+
+
+def test_frame_indices_subsample_and_keep_coarse_motions():
+    t = np.linspace(0.0, 2.0, 201)
+    idx = frame_indices(t, 20.0)
+    assert len(idx) == 41
+    np.testing.assert_allclose(t[idx], np.arange(41) / 20.0, atol=1e-12)
+    coarse = np.array([0.0, 0.5, 1.0])  # coarser than the frame rate: every row, once
+    np.testing.assert_array_equal(frame_indices(coarse, 20.0), [0, 1, 2])
+
+
+# ------------------------------------------------------------------ workspace
+def test_home_pose_is_reachable_and_solved_as_model_md_says(params):
+    ref = model_home(params)
+    wmap = workspace_map(params, [0.0], [ref["yQ"]], [0.0])
+    assert wmap.combined[0, 0, 0] == REACHABLE
+    q = wmap.q[0, 0, 0, 0]
+    np.testing.assert_allclose(q[12:15], ref["au"], atol=HOME_TOL)
+    np.testing.assert_allclose(q[15:18], ref["ad"], atol=HOME_TOL)
+    np.testing.assert_allclose(q[18:21], 0.0, atol=HOME_TOL)
+    np.testing.assert_allclose(q[21:24], 0.35, atol=HOME_TOL)
+    np.testing.assert_allclose(q[7], ref["yP"], atol=HOME_TOL)
+
+
+def _leg_gaps(p, pts, rpy):
+    """|C_i - A_i| (n, 3) for platform positions pts (n, 3) at Euler angles rpy."""
+    psi, theta, phi = rpy
+    rz = np.array([[math.cos(phi), -math.sin(phi), 0], [math.sin(phi), math.cos(phi), 0],
+                   [0, 0, 1]])
+    rx = np.array([[1, 0, 0], [0, math.cos(psi), -math.sin(psi)],
+                   [0, math.sin(psi), math.cos(psi)]])
+    R = rz @ ry(theta) @ rx  # MODEL.md: Rz(phi) Ry(theta) Rx(psi)
+    ref = model_home(p)
+    c_local = ref["C"] - [0, ref["yQ"], 0]
+    C = pts[:, None, :] + (c_local @ R.T)[None]
+    return np.linalg.norm(C - ref["A"][None], axis=2)
+
+
+@pytest.mark.parametrize("rpy", [(0.0, 0.0, 0.0), (0.15, 0.0, -0.1)])
+def test_workspace_excludes_poses_beyond_the_links_reach(params, rpy):
+    # Each leg is the chain A_i -> lower link (l_d) -> carriage (hinges 2 h_r apart)
+    # -> upper link (l_u) -> C_i, so by the triangle inequality an assembly needs
+    # |C_i - A_i| <= l_d + 2 h_r + l_u for every leg, whatever the actuators.
+    reach = float(params.l_d + 2 * params.h_r + params.l_u)
+    x = grid_axis(-0.75, 0.75, 7)
+    y = grid_axis(0.0, 1.0, 7)
+    wmap = workspace_map(params, x, y, x, rpy)
+    gaps = _leg_gaps(params, wmap.points().reshape(-1, 3), rpy).max(axis=1)
+    status = wmap.combined.reshape(-1)
+    assembled = status != NO_ASSEMBLY
+    assert (gaps > reach).sum() > 50  # the grid reaches well beyond the bound
+    assert np.all(gaps[assembled] <= reach + CLOSE_TOL)
+    assert (status == REACHABLE).sum() > 10
+    # every assembled configuration closes the loops at its own pose
+    q = wmap.q.reshape(-1, 24)[assembled & (status != ctjax.workspace.OTHER_MODE)]
+    res = np.array([np.abs(np.asarray(constraint_residual(params, qq))).max() for qq in q[:20]])
+    assert res.max() < CLOSE_TOL
+
+
+def test_workspace_volume_converges_as_the_grid_refines(params):
+    # A vertical section z = 0 (one node along z: the 'volume' is then its area in
+    # m^2 times 1 m); the cell-count estimate has an O(h) boundary error, so the
+    # change between successive halvings of h must shrink.
+    areas = []
+    for n in (8, 16, 32):
+        wmap = workspace_map(params, grid_axis(-0.75, 0.75, n), grid_axis(0.0, 0.8, n), [0.0])
+        areas.append(wmap.volume)
+    d1, d2 = abs(areas[1] - areas[0]), abs(areas[2] - areas[1])
+    assert d2 < d1, areas
+    assert d2 < 0.05 * areas[2], areas
+
+
+def test_workspace_command_outputs(params, tmp_path, capsys):
+    out = tmp_path / "ws"
+    assert cli_main(["workspace", "--n", "5", "--output", str(out)]) == 0
+    printed = capsys.readouterr().out
+    summary = json.loads((out / "workspace.json").read_text())
+    with (out / "workspace_grid.csv").open() as fh:
+        rows = list(csv.DictReader(fh))
+    assert len(rows) == 125
+    n_reach = sum(r["status"] == "reachable" for r in rows)
+    assert n_reach == summary["counts"]["reachable"] > 0
+    cell = (1.5 / 5) * (0.8 / 5) * (1.5 / 5)  # default box / grid
+    assert summary["volume_m3"] == pytest.approx(n_reach * cell, rel=1e-12)
+    assert f"{summary['volume_m3']:.6g}" in printed
+    for name in ("workspace_slices.png", "workspace_cloud.png"):
+        im = np.asarray(Image.open(out / name).convert("L"))
+        assert im.min() < 80 and im.max() > 240
+
+
+# -------------------------------------------------------------- singularities
+def test_condition_number_matches_finite_differences(params):
+    q = np.asarray(ctjax.forward_kinematics(params, [0.2, -0.1, 0.15, 0.31, 0.37, 0.43])
+                   .check().q)
+    h = 1e-6
+    Jp = np.empty((18, 18))
+    for k in range(18):
+        e = np.zeros(24)
+        e[k] = h
+        Jp[:, k] = (np.asarray(constraint_residual(params, q + e))
+                    - np.asarray(constraint_residual(params, q - e))) / (2 * h)
+    ref = np.linalg.cond(Jp)
+    got = condition_numbers(params, q[None])[0]
+    assert got == pytest.approx(ref, rel=FD_COND_TOL)
+    with pytest.warns(SingularityWarning, match="close to a singular"):
+        singularity_warning(params, np.stack([q, q]), 0.5 * ref, t=np.array([0.0, 1.0]))
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", SingularityWarning)
+        singularity_warning(params, q[None], 2.0 * ref)
