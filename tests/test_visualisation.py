@@ -13,6 +13,7 @@ import json
 import math
 import warnings
 
+import jax
 import matplotlib
 
 matplotlib.use("Agg")
@@ -23,6 +24,7 @@ from PIL import Image  # noqa: E402
 
 import ctjax  # noqa: E402
 from ctjax.cli import main as cli_main  # noqa: E402
+from ctjax.cli.draw import follow_path_jit  # noqa: E402
 from ctjax.geometry import constraint_residual  # noqa: E402
 from ctjax.plots.animation import frame_indices  # noqa: E402
 from ctjax.plots.robot import draw_robot, from_plot, robot_geometry  # noqa: E402
@@ -41,6 +43,14 @@ CLOSE_TOL = 1e-9   # m: loop closure of a converged solve (ctjax ACCEPT_TOL)
 HOME_TOL = 1e-9    # m, rad: Newton solution vs the MODEL.md closed form
 FD_COND_TOL = 1e-5  # relative: central differences of J_p, step 1e-6 (error ~1e-10)
 GAMMA = (0.0, 2 * math.pi / 3, -2 * math.pi / 3)
+XA_TILTED = (0.2, -0.1, 0.15, 0.31, 0.37, 0.43)  # a pose away from home, inside the limits
+
+
+def solve_fk(params, xa):
+    """Closed q (24,) at actuators xa (6,), by the draw command's compiled solver."""
+    sol = follow_path_jit(params, np.asarray(xa)[None])
+    assert bool(np.asarray(sol.converged)[0])
+    return np.asarray(sol.q)[0]
 
 
 @pytest.fixture(scope="module")
@@ -79,9 +89,8 @@ def drawn(ax):
 
 # ------------------------------------------------------------------ drawing
 def test_drawing_places_joints_where_kinematics_says(params):
-    xa = np.array([0.2, -0.1, 0.15, 0.31, 0.37, 0.43])
-    sol = ctjax.forward_kinematics(params, xa).check()
-    q = np.asarray(sol.q)
+    xa = np.array(XA_TILTED)
+    q = solve_fk(params, xa)
     fig = plt.figure()
     ax = fig.add_subplot(projection="3d")
     draw_robot(ax, params, q)
@@ -281,7 +290,7 @@ def test_workspace_command_outputs(params, tmp_path, capsys):
     assert len(rows) == 125
     n_reach = sum(r["status"] == "reachable" for r in rows)
     assert n_reach == summary["counts"]["reachable"] > 0
-    cell = (1.5 / 5) * (0.8 / 5) * (1.5 / 5)  # default box / grid
+    cell = (1.5 / 5) * (0.9 / 5) * (1.5 / 5)  # default box / grid
     assert summary["volume_m3"] == pytest.approx(n_reach * cell, rel=1e-12)
     assert f"{summary['volume_m3']:.6g}" in printed
     for name in ("workspace_slices.png", "workspace_cloud.png"):
@@ -291,15 +300,11 @@ def test_workspace_command_outputs(params, tmp_path, capsys):
 
 # -------------------------------------------------------------- singularities
 def test_condition_number_matches_finite_differences(params):
-    q = np.asarray(ctjax.forward_kinematics(params, [0.2, -0.1, 0.15, 0.31, 0.37, 0.43])
-                   .check().q)
+    q = solve_fk(params, np.array(XA_TILTED))
     h = 1e-6
-    Jp = np.empty((18, 18))
-    for k in range(18):
-        e = np.zeros(24)
-        e[k] = h
-        Jp[:, k] = (np.asarray(constraint_residual(params, q + e))
-                    - np.asarray(constraint_residual(params, q - e))) / (2 * h)
+    steps = np.concatenate([np.eye(24)[:18], -np.eye(24)[:18]]) * h
+    f = np.asarray(jax.jit(jax.vmap(lambda qq: constraint_residual(params, qq)))(q + steps))
+    Jp = (f[:18] - f[18:]).T / (2 * h)
     ref = np.linalg.cond(Jp)
     got = condition_numbers(params, q[None])[0]
     assert got == pytest.approx(ref, rel=FD_COND_TOL)

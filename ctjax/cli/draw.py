@@ -50,7 +50,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     add_params_option(p)
     p.add_argument("--actuators", default="0,0,0,0.35,0.35,0.35",
                    metavar="beta1,beta2,beta3,b1,b2,b3",
-                   help="actuator values, rad and m (default: the home pose, b = 0.35 m)")
+                   help="actuator values, rad and m (default: the home pose, b = 0.35 m; "
+                   "write --actuators=-0.1,... when the first is negative)")
     p.add_argument("--cond-max", type=float, default=COND_MAX,
                    help=f"warn above this cond(J_p) (default {COND_MAX:g})")
     p.add_argument("--elev", type=float, default=18.0, help="view elevation, degrees")

@@ -15,8 +15,9 @@ cloud of the reachable nodes coloured by cond(J_p)), workspace_grid.csv (one row
 node and orientation) and workspace.json (volume, grid, limits, counts); prints the
 reachable volume.
 
-Example:
+Examples:
   ctjax workspace --n 20 --output ws/
+  ctjax workspace --x=-0.3,0.3 --z=-0.3,0.3 --orientation-range 0.1,0.1,0 --output ws_tilt/
 """
 
 from __future__ import annotations
@@ -39,7 +40,7 @@ from ctjax.workspace import COND_MAX, REASONS, grid_axis, workspace_map
 COMMAND = "workspace"
 HELP = "reachable workspace over a grid (slices, 3D cloud, CSV, volume)"
 
-DEFAULT_BOX = {"x": (-0.75, 0.75), "y": (0.0, 0.8), "z": (-0.75, 0.75)}
+DEFAULT_BOX = {"x": (-0.75, 0.75), "y": (0.0, 0.9), "z": (-0.75, 0.75)}
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -50,13 +51,15 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                        help=f"override the parameter {name} ({unit})")
     for ax, (lo, hi) in DEFAULT_BOX.items():
         p.add_argument(f"--{ax}", default=f"{lo},{hi}", metavar="LO,HI",
-                       help=f"range of {ax}Q in m (default {lo},{hi})")
+                       help=f"range of {ax}Q in m (default {lo},{hi}; write "
+                       f"--{ax}=LO,HI when LO is negative)")
     p.add_argument("--n", type=int, default=20,
                    help="grid nodes per axis (default 20; --nx/--ny/--nz override)")
     for ax in "xyz":
         p.add_argument(f"--n{ax}", type=int, default=None, help=f"grid nodes along {ax}")
     p.add_argument("--orientation", default="0,0,0", metavar="PSI,THETA,PHI",
-                   help="platform orientation psiQ,thetaQ,phiQ in rad (default level)")
+                   help="platform orientation psiQ,thetaQ,phiQ in rad (default level; "
+                   "write --orientation=-0.1,0,0 when the first is negative)")
     p.add_argument("--orientation-range", default=None, metavar="DPSI,DTHETA,DPHI",
                    help="also every orientation within +-these half-ranges (rad) of "
                    "--orientation, sampled with --orientation-steps per non-zero angle")
