@@ -173,9 +173,11 @@ def test_animate_rejects_bad_input(tmp_path, capsys):
     _write_csv(bad, {"t": [0, 1], "beta1": [0, 0], "foo": [1, 2]})
     assert cli_main(["animate", str(bad), "--output", str(gif)]) == 2
     assert "needs a column t and either" in capsys.readouterr().err
-    far = tmp_path / "far.csv"  # second row cannot assemble (b = 0.9 m)
-    cols = {"t": [0.0, 0.1], "beta1": [0, 0], "beta2": [0, 0], "beta3": [0, 0],
-            "b1": [0.35, 0.9], "b2": [0.35, 0.9], "b3": [0.35, 0.9]}
+    far = tmp_path / "far.csv"  # second row (line 3) cannot assemble (b = 0.9 m)
+    b = np.full(11, 0.35)  # 11 rows: the animation test's compiled shape
+    b[1] = 0.9
+    cols = {"t": np.arange(11) * 0.1, **{n: np.zeros(11) for n in ("beta1", "beta2", "beta3")},
+            "b1": b, "b2": b, "b3": b}
     _write_csv(far, cols)
     assert cli_main(["animate", str(far), "--output", str(gif)]) == 2
     err = capsys.readouterr().err
