@@ -70,6 +70,8 @@ def read_motion(params, path: Path):
     cols = ("t", *(COORD_NAMES if has_q else ACTIVE_NAMES), *(EFFORT_NAMES if has_eff else ()))
     table = read_table(path, cols)
     t = table["t"]
+    # file line of each row (newer read_table gives it; else no blank lines assumed)
+    lines = np.asarray(table.get("_line", np.arange(len(t)) + 2))
     if has_q:
         q = np.column_stack([table[c] for c in COORD_NAMES])
         res = np.asarray(_residuals(params, q))
@@ -77,7 +79,7 @@ def read_motion(params, path: Path):
         if bad.size:
             k = int(bad[0])
             raise InputError(
-                f"{path}: line {k + 2}: the coordinates do not close the loops (residual "
+                f"{path}: line {lines[k]}: the coordinates do not close the loops (residual "
                 f"{res[k]:.3e} m > {CLOSURE_TOL:g} m): not a configuration of this robot "
                 "(other --params?)")
     else:
@@ -87,7 +89,7 @@ def read_motion(params, path: Path):
         if not ok.all():
             k = int(np.argmin(ok))
             raise InputError(
-                f"{path}: line {k + 2}: the robot does not assemble at actuators "
+                f"{path}: line {lines[k]}: the robot does not assemble at actuators "
                 f"{dict(zip(ACTIVE_NAMES, np.round(xa[k], 6).tolist(), strict=True))} "
                 f"(loop-closure residual {float(np.asarray(sol.residual)[k]):.3e} m)")
         q = np.asarray(sol.q)
