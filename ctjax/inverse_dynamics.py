@@ -71,8 +71,9 @@ def inverse_dynamics(
     return h[18:] + Ja.T @ lam, lam
 
 
+@jax.jit
 def follow_path(params: Params, xa: jax.Array, guess: jax.Array | None = None) -> KinematicsSolution:
-    """Forward kinematics along rows of actuator values ``xa`` (T, 6), warm-started.
+    """Forward kinematics along rows of actuator values ``xa`` (T, 6), warm-started (jitted).
 
     Starts from ``guess`` (18,) or, by default, from the MODEL.md home pose at the mean
     of the first row's ``b`` and walks a straight line in actuator space to the first

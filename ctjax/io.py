@@ -38,6 +38,10 @@ def atomic_path(path: str | Path) -> Iterator[Path]:
     tmp_path = Path(tmp)
     try:
         yield tmp_path
+        # mkstemp makes the file private (0600); give it the permissions of a normal file.
+        umask = os.umask(0)
+        os.umask(umask)
+        os.chmod(tmp_path, 0o666 & ~umask)
         os.replace(tmp_path, path)
     finally:
         if tmp_path.exists():
@@ -121,7 +125,7 @@ def write_table(path: str | Path, columns: dict[str, Sequence]) -> None:
     cols = [np.asarray(columns[n]) for n in names]
     lengths = {len(c) for c in cols}
     if len(lengths) > 1:
-        raise ValueError(f"columns have different lengths: { {n: len(c) for n, c in zip(names, cols)} }")
+        raise ValueError(f"columns have different lengths: { {n: len(c) for n, c in zip(names, cols, strict=True)} }")
     fmt = [(lambda v: f"{float(v):.17g}") if c.dtype.kind in "fiub" else str for c in cols]
     with atomic_path(path) as tmp, tmp.open("w", newline="") as fh:
         writer = csv.writer(fh)

@@ -28,8 +28,8 @@ import jax.numpy as jnp
 import numpy as np
 
 from ctjax.cli._common import add_params_option, load_params
-from ctjax.cli.draw import follow_path_jit
 from ctjax.geometry import ACTIVE_NAMES, COORD_NAMES, constraint_residual
+from ctjax.inverse_dynamics import follow_path
 from ctjax.io import InputError, read_table
 from ctjax.workspace import COND_MAX, singularity_warning
 
@@ -84,7 +84,7 @@ def read_motion(params, path: Path):
                 "(other --params?)")
     else:
         xa = np.column_stack([table[c] for c in ACTIVE_NAMES])
-        sol = follow_path_jit(params, xa)
+        sol = follow_path(params, xa)
         ok = np.asarray(sol.converged)
         if not ok.all():
             k = int(np.argmin(ok))

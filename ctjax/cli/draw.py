@@ -18,7 +18,6 @@ import argparse
 import warnings
 from pathlib import Path
 
-import jax
 import numpy as np
 
 from ctjax.cli._common import add_params_option, load_params
@@ -32,7 +31,6 @@ HELP = "3D drawing of the robot at given actuators (PNG)"
 
 # Forward kinematics along rows (T, 6), continued from home (ctjax.follow_path),
 # compiled once per number of rows (draw and animate use it).
-follow_path_jit = jax.jit(follow_path)
 
 
 def parse_vector(text: str, n: int, what: str) -> np.ndarray:
@@ -67,7 +65,7 @@ def run(args: argparse.Namespace) -> int:
     xa = parse_vector(args.actuators, 6, "--actuators")
     if args.output.suffix.lower() != ".png":
         raise ValueError(f"--output {args.output}: must be a .png file")
-    sol = follow_path_jit(params, xa[None])
+    sol = follow_path(params, xa[None])
     if not bool(np.asarray(sol.converged)[0]):
         raise KinematicsError(
             f"--actuators {dict(zip(ACTIVE_NAMES, xa.tolist(), strict=True))}: the robot does "
