@@ -4,6 +4,7 @@ Runs every experiment in turn, each into a sub-folder of ``--output``:
 
 * ``inverse_dynamics/``: efforts along Eq. 41 and Eq. 42 by virtual work and by
   Euler-Lagrange, their agreement (``paper_inverse_dynamics.py``);
+* ``workspace/``: workspace slices, point cloud, volume convergence (``workspace_map.py``);
 
 and the others listed in ``EXPERIMENTS`` below as they exist.  ``--quick`` passes
 ``--quick`` to each (coarser sampling, shorter runs).
@@ -22,6 +23,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 # (module in experiments/, sub-folder of the results)
 EXPERIMENTS: list[tuple[str, str]] = [
     ("paper_inverse_dynamics", "inverse_dynamics"),
+    ("workspace_map", "workspace"),
 ]
 
 
