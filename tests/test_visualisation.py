@@ -24,7 +24,7 @@ from PIL import Image  # noqa: E402
 
 import ctjax  # noqa: E402
 from ctjax.cli import main as cli_main  # noqa: E402
-from ctjax.cli.draw import follow_path_jit  # noqa: E402
+from ctjax.inverse_dynamics import follow_path  # noqa: E402
 from ctjax.geometry import constraint_residual  # noqa: E402
 from ctjax.plots.animation import frame_indices  # noqa: E402
 from ctjax.plots.robot import draw_robot, from_plot, robot_geometry  # noqa: E402
@@ -48,7 +48,7 @@ XA_TILTED = (0.2, -0.1, 0.15, 0.31, 0.37, 0.43)  # a pose away from home, inside
 
 def solve_fk(params, xa):
     """Closed q (24,) at actuators xa (6,), by the draw command's compiled solver."""
-    sol = follow_path_jit(params, np.asarray(xa)[None])
+    sol = follow_path(params, np.asarray(xa)[None])
     assert bool(np.asarray(sol.converged)[0])
     return np.asarray(sol.q)[0]
 
