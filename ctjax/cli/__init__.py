@@ -50,6 +50,8 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
+    # Warnings are for the user here: one line each, without source excerpts.
+    warnings.formatwarning = lambda msg, cat, *_a, **_k: f"ctjax {args.command}: warning: {msg}\n"
     try:
         with warnings.catch_warnings():
             # The paper's own I_Q triggers a ParamsWarning; say it once, briefly.

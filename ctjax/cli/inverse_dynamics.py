@@ -24,6 +24,7 @@ from ctjax.geometry import ACTIVE_NAMES, PASSIVE_NAMES
 from ctjax.inverse_dynamics import METHODS, inverse_dynamics_path
 from ctjax.io import InputError, read_table, write_table
 from ctjax.kinematics import ACCEPT_TOL
+from ctjax.workspace import singularity_warning
 
 COMMAND = "inverse-dynamics"
 HELP = "efforts T1..3, F1..3 and reactions along a motion (CSV in, CSV out)"
@@ -67,6 +68,7 @@ def run(args: argparse.Namespace) -> int:
         k = int(np.argmin(np.isfinite(eff).all(axis=1)))
         raise InputError(f"{args.input}: line {table['_line'][k]}: non-finite efforts (singular "
                          "configuration?); no output written")
+    singularity_warning(params, np.asarray(res.q), t=table["t"], what=str(args.input))
     cols = {"t": table["t"]}
     cols.update({n: eff[:, i] for i, n in enumerate(EFFORT_NAMES)})
     q = np.asarray(res.q)
