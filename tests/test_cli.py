@@ -40,11 +40,13 @@ def test_paper_path_then_inverse_dynamics_matches_the_library(eq41_csv, tmp_path
     assert header[25:43] == [f"lam{k}" for k in range(1, 19)]
     # Independent route: the closed-form path sampled directly, through the library.
     s = sample("eq41", got["t"])
-    ref = ctjax.inverse_dynamics_path(params, s.xa, s.xad, s.xadd, "lagrange")
+    # (same method as the CLI's default: EL vs VW is checked in test_dynamics; this checks
+    # the CSV parsing, the column order and the %.17g round trip)
+    ref = ctjax.inverse_dynamics_path(params, s.xa, s.xad, s.xadd, "virtual-work")
     eff = np.column_stack([got[n] for n in ("T1", "T2", "T3", "F1", "F2", "F3")])
     peak = np.abs(np.asarray(ref.efforts)).max(axis=0)
-    # CSV round trip is exact (%.17g); EL vs VW agree to ~1e-15 of the peak.
-    assert (np.abs(eff - np.asarray(ref.efforts)).max(axis=0) / peak).max() < 1e-10
+    # The CSV round trip is exact (%.17g); allow round-off of recomputing the sampled path.
+    assert (np.abs(eff - np.asarray(ref.efforts)).max(axis=0) / peak).max() < 1e-12
 
 
 def _write(path: Path, header: list[str], rows: list[list[str]]) -> Path:
