@@ -70,6 +70,22 @@ from ctjax.virtual_work import (
     reduced_model_fast,
 )
 
+# isort: split
+# simulation (issue 4: batched forward simulation, Fig. 9-12 pipeline)
+from ctjax.simulation import (
+    STATUS_NAMES,
+    PaperCheck,
+    SimulationResult,
+    interpolate_efforts,
+    paper_forward_check,
+    pd_feedback,
+    rk4_step,
+    rollout,
+    rollout_adaptive,
+    simulate,
+    state_derivative,
+)
+
 __all__ = [
     "ACTIVE_NAMES", "BODY_NAMES", "COORD_NAMES", "PASSIVE_NAMES", "METHODS", "PATHS",
     "Params", "ParamsError", "ParamsWarning", "PrecisionError", "KinematicsError",
@@ -92,4 +108,9 @@ __all__ = [
     "reduced_model_fast", "forward_dynamics",
     # inverse dynamics along motions
     "kinematic_state", "inverse_dynamics", "follow_path", "inverse_dynamics_path",
+]
+__all__ += [  # simulation
+    "STATUS_NAMES", "PaperCheck", "SimulationResult", "interpolate_efforts",
+    "paper_forward_check", "pd_feedback", "rk4_step", "rollout", "rollout_adaptive",
+    "simulate", "state_derivative",
 ]

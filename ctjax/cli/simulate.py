@@ -1,0 +1,162 @@
+"""Forward-dynamics simulation of the reduced model (Eq. 36) from tabulated efforts.
+
+  ctjax simulate --efforts E.csv [--initial S0.json] [--params P] [--dt 0.001] --output S.csv
+
+E.csv has columns t, T1, T2, T3, F1, F2, F3 (s; N m about the beta axes, N along the
+rails), linearly interpolated between rows; the simulation starts at the first row's t
+and runs to the last row's (when dt does not divide the span, the last step passes it
+by less than dt, with the efforts held at the last row's values).  S0.json gives the
+initial actuator state as keys beta1..3, b1..3 (rad, m) and dbeta1..3, db1..3 (rad/s,
+m/s); absent keys default to rest at the MODEL.md home pose with b = 0.35 m.
+Integration: fixed-step RK4, the passive coordinates closed by forward kinematics at
+every stage.
+
+S.csv has t, the actuator positions and velocities (beta1..b3, dbeta1..db3), the 18
+passive coordinates (xQ..ad3, MODEL.md names) and a status column.  A run that fails
+(singular configuration, kinematics not converged, non-finite state) keeps every row
+up to the failure: those rows say "ok" and the last one names the reason; the command
+then prints the reason and the time and exits with status 1 (the file is still
+written atomically).
+
+  ctjax simulate --paper eq42 --output DIR [--quick]
+
+runs the paper's Fig. 9-12 pipeline instead: virtual-work efforts along Eq. 42, then
+forward simulation open-loop and with PD tracking feedback added to the feed-forward;
+writes fig10/11/12 PNGs and CSVs and summary.json (growth rate, tracking error) to DIR.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from ctjax.cli._common import add_params_option, load_params
+from ctjax.geometry import ACTIVE_NAMES, PASSIVE_NAMES
+from ctjax.io import InputError, read_table, write_table
+from ctjax.trajectories import PATHS
+
+COMMAND = "simulate"
+HELP = ("forward-dynamics simulation from tabulated efforts (CSV in, CSV out), or the "
+        "Fig. 9-12 pipeline")
+
+EFFORT_NAMES = ("T1", "T2", "T3", "F1", "F2", "F3")
+RATE_NAMES = tuple("d" + n for n in ACTIVE_NAMES)
+STATE_NAMES = (*ACTIVE_NAMES, *RATE_NAMES)
+DEFAULT_B = 0.35  # m: home pose of MODEL.md
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--efforts", type=Path, metavar="E.csv",
+                   help="efforts: columns t, " + ", ".join(EFFORT_NAMES) + " (s, N m, N)")
+    p.add_argument("--initial", type=Path, metavar="S0.json", default=None,
+                   help="initial state, keys " + ", ".join(STATE_NAMES) + " (rad, m, rad/s, "
+                   "m/s); missing keys: rest at home with b = 0.35 m")
+    add_params_option(p)
+    p.add_argument("--dt", type=float, default=0.001, help="RK4 step in s (default 0.001)")
+    p.add_argument("--output", required=True, type=Path, metavar="S.csv|DIR",
+                   help="output CSV (or, with --paper, the output folder)")
+    p.add_argument("--paper", choices=sorted(PATHS), default=None,
+                   help="run the paper's inverse-then-forward pipeline (Fig. 9-12) along "
+                   "this path (eq42 is the paper's) instead of --efforts")
+    p.add_argument("--quick", action="store_true",
+                   help="with --paper: 2 s horizon and dt = 0.005 s (a smoke run)")
+
+
+def read_initial(path: Path) -> np.ndarray:
+    """Initial state (12,) from a JSON object with keys beta1..db3 (missing: home, rest)."""
+    if not path.is_file():
+        raise InputError(f"{path}: no such file")
+    try:
+        data = json.loads(path.read_text())
+    except json.JSONDecodeError as exc:
+        raise InputError(f"{path}: not valid JSON: {exc}") from None
+    if not isinstance(data, dict):
+        raise InputError(f"{path}: must hold a JSON object with keys {list(STATE_NAMES)}")
+    unknown = sorted(set(data) - set(STATE_NAMES))
+    if unknown:
+        raise InputError(f"{path}: unknown key(s) {unknown}; valid keys are {list(STATE_NAMES)}")
+    x0 = np.concatenate([np.zeros(3), np.full(3, DEFAULT_B), np.zeros(6)])
+    for i, name in enumerate(STATE_NAMES):
+        if name in data:
+            v = data[name]
+            if isinstance(v, bool) or not isinstance(v, int | float) or not np.isfinite(v):
+                raise InputError(f"{path}: key {name!r}: {v!r} is not a finite number")
+            x0[i] = float(v)
+    return x0
+
+
+def run(args: argparse.Namespace) -> int:
+    if args.paper is not None:
+        return _run_paper(args)
+    if args.efforts is None:
+        raise ValueError("give --efforts E.csv (or --paper eq42 for the Fig. 9-12 pipeline)")
+    if not (args.dt > 0 and np.isfinite(args.dt)):
+        raise ValueError(f"--dt must be a positive number of seconds, got {args.dt}")
+    from ctjax.kinematics import KinematicsError, forward_kinematics
+    from ctjax.simulation import STATUS_NAMES, STATUS_OK, simulate
+
+    params = load_params(args.params)
+    table = read_table(args.efforts, ("t", *EFFORT_NAMES))
+    t = table["t"]
+    if len(t) < 2:
+        raise InputError(f"{args.efforts}: needs at least two rows (a start and an end time)")
+    u = np.column_stack([table[n] for n in EFFORT_NAMES])
+    x0 = read_initial(args.initial) if args.initial is not None else np.concatenate(
+        [np.zeros(3), np.full(3, DEFAULT_B), np.zeros(6)])
+    sol = forward_kinematics(params, x0[:6])
+    if not bool(sol.converged):
+        where = args.initial if args.initial is not None else "the default initial state"
+        raise KinematicsError(
+            f"{where}: the robot does not assemble at actuators "
+            f"{dict(zip(ACTIVE_NAMES, np.round(x0[:6], 6).tolist(), strict=True))} "
+            f"(loop-closure residual {float(sol.residual):.3e} m); no output written")
+    duration = float(t[-1] - t[0])
+    n_steps = int(np.ceil(duration / args.dt - 1e-9))
+    res = simulate(params, (t, u), dt=args.dt, n_steps=n_steps, x0=x0, xp0=sol.xp)
+    valid = np.asarray(res.valid)
+    n = int(valid.sum())
+    times = np.asarray(res.t)[:n]
+    X = np.asarray(res.x)[:n]
+    XP = np.asarray(res.xp)[:n]
+    code = int(res.status)
+    status = np.array(["ok"] * n, dtype=object)
+    if code != STATUS_OK:
+        status[-1] = STATUS_NAMES[code]
+    cols: dict[str, np.ndarray] = {"t": times}
+    cols.update({name: X[:, i] for i, name in enumerate(STATE_NAMES)})
+    cols.update({name: XP[:, i] for i, name in enumerate(PASSIVE_NAMES)})
+    cols["status"] = status
+    write_table(args.output, cols)
+    if code != STATUS_OK:
+        print(f"ctjax simulate: the simulation stopped at t = {float(res.t_stop):.6g} s: "
+              f"{STATUS_NAMES[code]} (the next step failed); wrote {n} rows up to there "
+              f"to {args.output}", file=sys.stderr)
+        return 1
+    print(f"wrote {args.output}: {n} rows, t = {times[0]:.6g} .. {times[-1]:.6g} s, dt = "
+          f"{args.dt:g} s; max loop-closure residual {float(np.max(res.residual)):.2e} m")
+    return 0
+
+
+def _run_paper(args: argparse.Namespace) -> int:
+    from ctjax.plots.simulation import plot_paper_check
+    from ctjax.simulation import paper_forward_check, write_paper_check
+
+    params = load_params(args.params)
+    # The pipeline's default step is 0.002 s (tabulated every 0.001 s); --dt overrides it.
+    dt = 0.002 if args.dt == 0.001 else args.dt
+    kwargs = {"duration": 2.0, "dt": 0.005} if args.quick else {"dt": dt}
+    check = paper_forward_check(params, args.paper, progress=True, **kwargs)
+    files = write_paper_check(check, args.output)
+    files += plot_paper_check(check, args.output)
+    s = check.summary
+    print(f"open-loop error growth rate {s['growth_rate_per_s']:.3g} 1/s (doubling every "
+          f"{s['doubling_time_s']:.3g} s); open-loop agreement < {s['agreement_tol']:g} up to "
+          f"t = {s['agreement_horizon_s']:.3g} s; closed-loop max tracking error "
+          f"{s['closed_loop_max_error_rad']:.3g} rad, {s['closed_loop_max_error_m']:.3g} m")
+    for f in files:
+        print(f"wrote {f}")
+    return 0

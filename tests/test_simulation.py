@@ -1,0 +1,339 @@
+"""Forward simulation (Eq. 36): convergence order, accuracy control, energy, loop closure,
+batching / sharding / chunking, gradients, failure reporting, and the command.
+
+Kept quick: every rollout here shares ONE static shape (``MAX_STEPS`` rows, an effort
+table of ``K`` rows) so that each jitted function compiles once for the module.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+import textwrap
+import warnings
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import ctjax
+from ctjax import simulation as S
+from ctjax.cli import main as cli_main
+
+ROOT = Path(__file__).resolve().parents[1]
+T_END = 0.32          # s: short horizons keep the open-loop instability (≈12 1/s) mild
+K = 9                 # effort-table rows, every 0.04 s: knots on every step grid used here
+MAX_STEPS = 128       # one scan length for all rollouts (n_steps is traced)
+DT_COARSE = (0.04, 0.02, 0.01)
+DT_REF = 0.0025       # 128 steps over T_END
+
+# Order-4 slope, measured between dt = 0.04 and 0.01 against a dt/16 reference: the
+# asymptotic regime is not exact at dt = 0.04, so allow ±0.5 around 4.
+SLOPE_TOL = 0.5
+LOOP_TOL = 1e-12      # m: Newton stops at 1e-13; a few ulps of 0.3 m lengths
+ROUNDOFF = 1e-11      # batched vs sharded vs chunked vs one-at-a-time (vectorised XLA
+                      # kernels may reorder sums; 12 states of order 1, 10 steps)
+FD_RTOL = 1e-5        # central differences with h ~ 1e-6 relative: O(h²) + round-off/h
+
+
+def _params(**kw):
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", ctjax.ParamsWarning)  # the paper's I_Q (MODEL.md)
+        return ctjax.Params.paper(**kw)
+
+
+@pytest.fixture(scope="module")
+def params():
+    return _params()
+
+
+@pytest.fixture(scope="module")
+def table():
+    """A smooth effort history near gravity compensation at home (the rails hold about
+    12.3 N there), so the motion stays mild over the horizon."""
+    t = np.linspace(0.0, T_END, K)
+    u = np.column_stack([0.05 * np.sin(5 * t), -0.04 * np.sin(3 * t), 0.03 * np.cos(4 * t),
+                         -12.32 + 0.2 * np.sin(6 * t), -12.32 + 0.1 * np.cos(5 * t),
+                         -12.32 - 0.3 * t])
+    return jnp.asarray(t), jnp.asarray(u)
+
+
+@pytest.fixture(scope="module")
+def start(params):
+    x0 = jnp.array([0.0, 0.0, 0.0, 0.35, 0.35, 0.35, 0.05, -0.03, 0.04, 0.004, -0.003, 0.002])
+    return S.initial_state(params, x0)
+
+
+def _run(params, x0, xp0, table, dt, t_end=T_END, **kw):
+    n = int(round(t_end / dt))
+    return S.rollout(params, x0, xp0, table[0], table[1], dt, n, max_steps=MAX_STEPS, **kw), n
+
+
+@pytest.fixture(scope="module")
+def sharded_subprocess():
+    """Start the 4-device run early: it compiles in its own process meanwhile."""
+    script = textwrap.dedent(f"""
+        import json, warnings
+        import jax, jax.numpy as jnp, numpy as np
+        import ctjax
+        from ctjax import simulation as S
+        warnings.simplefilter("ignore")
+        assert len(jax.devices()) == 4, jax.devices()
+        p = ctjax.stack_params([ctjax.Params.paper(m_Q=m) for m in (1.63, 1.8, 2.0, 2.2)])
+        t = np.linspace(0.0, {T_END}, {K})
+        u = np.zeros(({K}, 6)); u[:, 3:] = -12.0
+        x0 = np.tile([0, 0, 0, 0.35, 0.35, 0.35, 0.1, 0, 0, 0, 0, 0.0], (4, 1))
+        x0[:, 6] = [0.1, 0.2, -0.1, 0.0]
+        mesh = jax.sharding.Mesh(np.array(jax.devices()), ("batch",))
+        kw = dict(dt=0.04, x0=x0, max_steps={MAX_STEPS})
+        a = S.simulate(p, (t, u), mesh=mesh, **kw)
+        b = S.simulate(p, (t, u), **kw)
+        one = [S.simulate(ctjax.Params.paper(m_Q=m), (t, u), dt=0.04, x0=x0[i],
+                          max_steps={MAX_STEPS})
+               for i, m in enumerate((1.63, 1.8, 2.0, 2.2))]
+        print(json.dumps(dict(
+            devices=len(a.x.sharding.device_set),
+            sharded_vs_batched=float(jnp.max(jnp.abs(a.x - b.x))),
+            sharded_vs_single=max(float(jnp.max(jnp.abs(a.x[i] - one[i].x))) for i in range(4)),
+            status=np.asarray(a.status).tolist())))
+    """)
+    env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=4",
+               PYTHONPATH=str(ROOT), JAX_PLATFORMS="cpu")
+    proc = subprocess.Popen([sys.executable, "-c", script], env=env, cwd=ROOT,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    yield proc
+    if proc.poll() is None:
+        proc.kill()
+
+
+# ------------------------------------------------------------------ the step API
+def test_rollout_matches_hand_written_rk4(params, table, start, sharded_subprocess):
+    """The scanned integrator (a stage loop with interpolated efforts) equals classical
+    RK4 written out by hand on the jitted state_derivative, with linear efforts per step
+    (the meaning of rk4_step)."""
+    dt = DT_COARSE[0]
+    res, n = _run(params, *start, table, dt)
+    f = jax.jit(S.state_derivative)
+    x, xp = start
+    for k in range(3):
+        u0 = S.interpolate_efforts(*table, k * dt)
+        u1 = S.interpolate_efforts(*table, (k + 1) * dt)
+        um = 0.5 * (u0 + u1)
+        k1, xp1, _ = f(params, x, u0, xp)
+        k2, xp2, _ = f(params, x + 0.5 * dt * k1, um, xp1)
+        k3, xp3, _ = f(params, x + 0.5 * dt * k2, um, xp2)
+        k4, _, _ = f(params, x + dt * k3, u1, xp3)
+        x = x + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+        xp = f(params, x, u1, xp1)[1]  # the closed configuration at x
+        np.testing.assert_allclose(res.x[k + 1], x, rtol=0, atol=ROUNDOFF)
+        np.testing.assert_allclose(res.xp[k + 1], xp, rtol=0, atol=ROUNDOFF)
+    assert int(res.status) == S.STATUS_OK and bool(res.valid[: n + 1].all())
+    assert not bool(res.valid[n + 1:].any())  # rows past the horizon are marked unused
+
+
+# ------------------------------------------------------------- accuracy
+def test_rk4_global_error_is_order_four(params, table, start):
+    ref, n_ref = _run(params, *start, table, DT_REF)
+    errs = []
+    for dt in DT_COARSE:
+        res, n = _run(params, *start, table, dt)
+        assert float(jnp.max(res.residual[: n + 1])) < LOOP_TOL
+        errs.append(float(jnp.max(jnp.abs(res.x[n] - ref.x[n_ref]))))
+    slope = np.polyfit(np.log(DT_COARSE), np.log(errs), 1)[0]
+    assert abs(slope - 4.0) < SLOPE_TOL, (slope, errs)
+    assert float(jnp.max(ref.residual[: n_ref + 1])) < LOOP_TOL
+
+
+def test_adaptive_meets_tolerance(params, table, start):
+    t_out = table[0]  # output on the table's rows: no step straddles an input kink
+    tight = S.rollout_adaptive(params, *start, *table, t_out, 1e-12, 1e-14)
+    ref, n_ref = _run(params, *start, table, DT_REF)
+    # Two independent integrators agree (RK4 at dt/16 has an error of ~1e-10 here).
+    np.testing.assert_allclose(tight.x[-1], ref.x[n_ref], rtol=0, atol=1e-8)
+    for rtol, atol in ((1e-5, 1e-7), (1e-8, 1e-10)):
+        sol = S.rollout_adaptive(params, *start, *table, t_out, rtol, atol)
+        assert int(sol.status) == S.STATUS_OK and bool(sol.valid.all())
+        scaled = jnp.abs(sol.x - tight.x) / (atol + rtol * jnp.abs(tight.x))
+        # Global error vs a local tolerance: amplified by the number of steps and the
+        # open-loop growth (≈ e^{12·0.32}); a factor of 50 still fails a broken controller.
+        assert float(jnp.max(scaled)) < 50.0, float(jnp.max(scaled))
+        assert float(jnp.max(sol.residual)) < LOOP_TOL
+    assert int(tight.n_steps) > int(sol.n_steps)  # tighter tolerance, more steps
+
+
+def test_energy_conserved_without_input(params, table, start):
+    """No efforts, no dissipation: T + U is constant; its drift shrinks like dt⁴.
+
+    Unpowered, the robot falls (b grows at about 2.6 m/s²); half the horizon keeps it
+    far from the stretched-link singularity at b = r_o + l_d."""
+    zero = (table[0], jnp.zeros_like(table[1]))
+    energy = jax.jit(jax.vmap(lambda x, xp: _energy(params, x, xp)))
+    drifts = []
+    for dt in DT_COARSE[1:]:
+        res, n = _run(params, *start, zero, dt, t_end=T_END / 2)
+        assert int(res.status) == S.STATUS_OK
+        E = energy(res.x[: n + 1], res.xp[: n + 1])
+        drifts.append(float(jnp.max(jnp.abs(E - E[0])) / jnp.abs(E[0])))
+        assert float(jnp.max(res.residual[: n + 1])) < LOOP_TOL
+    assert drifts[1] < 1e-6, drifts
+    assert drifts[1] < drifts[0] / 8, drifts  # order 4 predicts 16
+
+
+def _energy(params, x, xp):
+    q = jnp.concatenate([xp, x[:6]])
+    qd = ctjax.null_space(params, q) @ x[6:]
+    return ctjax.kinetic_energy(params, q, qd) + ctjax.potential_energy(params, q)
+
+
+# ------------------------------------------------------------ batches and failures
+@pytest.fixture(scope="module")
+def batch4(params, table, start):
+    """Four trajectories differing in mass, initial velocity and efforts."""
+    masses = (1.63, 1.9, 2.4, 1.2)
+    P = [_params(m_Q=m) for m in masses]
+    x0 = jnp.stack([start[0].at[6 + i].add(0.1 * i) for i in range(4)])
+    U = jnp.stack([table[1] * (1.0 + 0.05 * i) for i in range(4)])
+    one = [S.rollout(P[i], x0[i], start[1], table[0], U[i], DT_COARSE[0], 8,
+                     max_steps=MAX_STEPS) for i in range(4)]
+    return ctjax.stack_params(P), x0, U, one
+
+
+def test_batched_and_chunked_equal_one_at_a_time(table, start, batch4):
+    P, x0, U, one = batch4
+    kw = dict(dt=DT_COARSE[0], n_steps=8, max_steps=MAX_STEPS, xp0=start[1])
+    sub = jax.tree.map(lambda a: a[:2], P)
+    full = S.simulate(sub, (table[0], U[:2]), x0=x0[:2], **kw)          # one batch
+    chunked = S.simulate(P, (table[0], U), x0=x0, chunk_size=2, progress=True, **kw)
+    for i in range(4):
+        np.testing.assert_allclose(chunked.x[i], one[i].x, rtol=0, atol=ROUNDOFF)
+        np.testing.assert_allclose(chunked.xp[i], one[i].xp, rtol=0, atol=ROUNDOFF)
+        if i < 2:
+            np.testing.assert_allclose(full.x[i], one[i].x, rtol=0, atol=ROUNDOFF)
+    assert chunked.x.shape == (4, MAX_STEPS + 1, 12)
+    assert np.asarray(chunked.status).tolist() == [S.STATUS_OK] * 4
+
+
+def test_singular_member_does_not_spoil_the_batch(params, table, start, batch4):
+    """Rails pushed outwards at 300 N stretch the lower links flat (b → r_o + l_d):
+    that trajectory stops; the other is bit-for-bit its solo run."""
+    P, x0, U, one = batch4
+    push = U[1].at[:, 3:].set(300.0)
+    sub = jax.tree.map(lambda a: a[:2], P)
+    res = S.simulate(sub, (table[0], jnp.stack([U[0], push])), x0=x0[:2], xp0=start[1],
+                     dt=DT_COARSE[0], n_steps=8, max_steps=MAX_STEPS)
+    status = np.asarray(res.status)
+    assert status[0] == S.STATUS_OK
+    np.testing.assert_allclose(res.x[0], one[0].x, rtol=0, atol=ROUNDOFF)
+    assert status[1] in (S.STATUS_SINGULAR, S.STATUS_KINEMATICS, S.STATUS_NONFINITE)
+    assert 0.0 <= float(res.t_stop[1]) < 8 * DT_COARSE[0]
+    valid = np.asarray(res.valid[1])
+    n_good = int(valid.sum())
+    assert valid[:n_good].all() and not valid[n_good:].any()  # a prefix is kept
+    assert np.isclose(float(res.t[n_good - 1]), float(res.t_stop[1]))
+    assert np.isfinite(np.asarray(res.x[1])).all()   # frozen, not NaN
+    solo = S.rollout(jax.tree.map(lambda a: a[1], P), x0[1], start[1],
+                     table[0], push, DT_COARSE[0], 8, max_steps=MAX_STEPS)
+    np.testing.assert_allclose(res.x[1][:n_good], solo.x[:n_good], rtol=0, atol=ROUNDOFF)
+    assert int(solo.status) == status[1]
+    # The stop is real: b has moved towards the stretched limit r_o + l_d = 0.57 m.
+    assert float(jnp.max(res.x[1, n_good - 1, 3:6])) > 0.45
+
+
+def test_sharded_equals_batched_and_single(sharded_subprocess):
+    out, err = sharded_subprocess.communicate(timeout=600)
+    assert sharded_subprocess.returncode == 0, err[-3000:]
+    r = json.loads(out.strip().splitlines()[-1])
+    assert r["devices"] == 4
+    assert r["sharded_vs_batched"] < ROUNDOFF and r["sharded_vs_single"] < ROUNDOFF, r
+    assert r["status"] == [0, 0, 0, 0]
+
+
+# -------------------------------------------------------------------- gradients
+def test_gradients_match_finite_differences(params, table, start):
+    n = 6
+
+    def loss(p, x0, u, block=4):
+        # block=4 < n: the gradient crosses jax.checkpoint block boundaries.
+        res = S.rollout(p, x0, start[1], table[0], u, DT_COARSE[0], n, max_steps=MAX_STEPS,
+                        block=block)
+        xf = res.x[n]
+        return jnp.sum(xf[:6] ** 2) + 0.1 * jnp.sum(xf[6:] ** 2)
+
+    g_p, g_x, g_u = jax.jit(jax.grad(loss, argnums=(0, 1, 2)))(params, start[0], table[1])
+    f = lambda p, x0, u: loss(p, x0, u, block=32)  # the module's compiled rollout
+    rng = np.random.default_rng(0)
+    vx = jnp.asarray(rng.normal(size=12)) * 1e-3
+    vu = jnp.asarray(rng.normal(size=table[1].shape))
+    for analytic, plus, minus, h in [
+        (g_x @ vx, (params, start[0] + vx * 1e-3, table[1]),
+         (params, start[0] - vx * 1e-3, table[1]), 1e-3),
+        (jnp.sum(g_u * vu), (params, start[0], table[1] + 1e-4 * vu),
+         (params, start[0], table[1] - 1e-4 * vu), 1e-4),
+        (g_p.m_Q, (params.replace(m_Q=1.63 + 1e-5), start[0], table[1]),
+         (params.replace(m_Q=1.63 - 1e-5), start[0], table[1]), 1e-5),
+    ]:
+        fd = (f(*plus) - f(*minus)) / (2 * h)
+        assert abs(float(analytic) - float(fd)) <= FD_RTOL * abs(float(fd)) + 1e-12, (
+            float(analytic), float(fd))
+
+
+# ----------------------------------------------------------------------- command
+def _write_efforts(path, t, u):
+    names = ("T1", "T2", "T3", "F1", "F2", "F3")
+    ctjax.io.write_table(path, {"t": np.asarray(t), **{n: np.asarray(u)[:, i]
+                                                        for i, n in enumerate(names)}})
+
+
+def test_cli_simulate_writes_states_and_status(tmp_path, params, table, start, capsys):
+    e = tmp_path / "E.csv"
+    _write_efforts(e, *table)
+    s0 = tmp_path / "S0.json"
+    names = ("beta1", "beta2", "beta3", "b1", "b2", "b3",
+             "dbeta1", "dbeta2", "dbeta3", "db1", "db2", "db3")
+    s0.write_text(json.dumps(dict(zip(names, np.asarray(start[0]).tolist(), strict=True))))
+    out = tmp_path / "S.csv"
+    rc = cli_main(["simulate", "--efforts", str(e), "--initial", str(s0), "--dt", str(DT_REF),
+                   "--output", str(out)])
+    assert rc == 0
+    data = ctjax.io.read_table(out, ["t", *names, *ctjax.PASSIVE_NAMES])
+    header = out.read_text().splitlines()[0].split(",")
+    assert header[0] == "t" and header[-1] == "status"
+    assert set(out.read_text().splitlines()[1].split(",")[-1:]) == {"ok"}
+    ref, n_ref = _run(params, *start, table, DT_REF)
+    assert len(data["t"]) == n_ref + 1
+    np.testing.assert_allclose(data["b2"], ref.x[: n_ref + 1, 4], rtol=0, atol=1e-15)
+    np.testing.assert_allclose(data["ad3"], ref.xp[: n_ref + 1, 17], rtol=0, atol=1e-15)
+
+    # A failing run keeps its rows up to the failure, names the reason, exits 1.
+    push = np.asarray(table[1]).copy()
+    push[:, 3:] = 300.0
+    _write_efforts(e, table[0], push)
+    rc = cli_main(["simulate", "--efforts", str(e), "--initial", str(s0), "--dt", str(DT_REF),
+                   "--output", str(out)])
+    assert rc == 1
+    lines = out.read_text().splitlines()
+    last = lines[-1].split(",")[-1]
+    assert last in ("singular", "kinematics_not_converged", "non_finite")
+    assert all(line.split(",")[-1] == "ok" for line in lines[1:-1])
+    assert 2 < len(lines) - 1 < n_ref + 1
+    assert "stopped at t =" in capsys.readouterr().err
+
+
+def test_cli_simulate_bad_input_leaves_no_file(tmp_path, capsys):
+    e = tmp_path / "E.csv"
+    e.write_text("t,T1,T2,T3,F1,F2\n0,0,0,0,0,0\n1,0,0,0,0,0\n")
+    out = tmp_path / "S.csv"
+    assert cli_main(["simulate", "--efforts", str(e), "--output", str(out)]) == 2
+    assert "F3" in capsys.readouterr().err and not out.exists()
+    e.write_text("t,T1,T2,T3,F1,F2,F3\n0,0,0,0,0,0,0\n1,0,0,0,0,0,0\n")
+    s0 = tmp_path / "S0.json"
+    s0.write_text('{"b1": 0.35, "bogus": 1}')
+    assert cli_main(["simulate", "--efforts", str(e), "--initial", str(s0),
+                     "--output", str(out)]) == 2
+    assert "bogus" in capsys.readouterr().err and not out.exists()
+    assert cli_main(["simulate", "--efforts", str(e), "--dt", "-1", "--output", str(out)]) == 2
+    assert not out.exists()
