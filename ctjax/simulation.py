@@ -43,6 +43,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from ctjax._config import ensure_x64
 from ctjax.kinematics import forward_kinematics, singularity_measure
 from ctjax.params import Params
 from ctjax.virtual_work import forward_dynamics
@@ -158,8 +159,12 @@ def initial_state(
     if x0 is None:
         x0 = jnp.concatenate([jnp.zeros(3), jnp.full(3, 0.35), jnp.zeros(6)])
     x0 = jnp.asarray(x0, dtype=jnp.float64)
-    sol = forward_kinematics(params, x0[:6], xp_guess)
+    sol = _fk_jit(params, x0[:6], xp_guess)
     return x0, sol.xp
+
+
+# Jitted once: eager forward kinematics would retrace its Newton loops on every call.
+_fk_jit = jax.jit(forward_kinematics)
 
 
 # ----------------------------------------------------------------------- results
@@ -195,6 +200,8 @@ class SimulationResult(NamedTuple):
 
 def _classify(params, x1, xp1, converged, cond_max):
     """Status of a candidate step result (the first failure reason that applies)."""
+    # A status carries no derivative: keep the SVD of J_p out of every JVP/VJP.
+    params, x1, xp1 = jax.lax.stop_gradient((params, x1, xp1))
     finite = jnp.all(jnp.isfinite(x1)) & jnp.all(jnp.isfinite(xp1))
     q1 = jnp.concatenate([jnp.where(finite, xp1, 0.0), jnp.where(finite, x1[:6], 0.0)])
     if cond_max is None:
@@ -481,6 +488,12 @@ def _pad_to(tree, n):
 
 
 @functools.cache
+def _batched_fk(params_batched: bool):
+    return jax.jit(jax.vmap(lambda p, x: forward_kinematics(p, x[:6]).xp,
+                            in_axes=(0 if params_batched else None, 0)))
+
+
+@functools.cache
 def _batched_rollout(axes: tuple, feedback, max_steps, block, cond_max):
     def one(params, x0, xp0, table_u, fb_args, table_t, dt, n_steps, t0):
         return rollout(params, x0, xp0, table_t, table_u, dt, n_steps, fb_args, t0,
@@ -503,6 +516,7 @@ def simulate(
     t0: float | None = None,
     feedback: Feedback | None = None,
     feedback_args: Any = None,
+    feedback_args_batched: bool = False,
     batch: bool | None = None,
     chunk_size: int | None = None,
     mesh: jax.sharding.Mesh | None = None,
@@ -524,7 +538,8 @@ def simulate(
         ``xp0`` passive coordinates or guesses, (18,) or (B, 18) (default from forward
         kinematics started at the home pose).
       feedback, feedback_args: feedback law added to the efforts (see :func:`rollout`);
-        ``feedback_args`` leaves with a leading axis B when ``batch`` is on.
+        with ``feedback_args_batched`` every leaf of ``feedback_args`` has a leading
+        axis B (e.g. a gain sweep), otherwise they are shared by the batch.
       batch: force batching (default: on when any input has a batch axis).
       chunk_size: run the batch in chunks of this many trajectories (one compilation,
         bounded memory), with a progress line on stderr when ``progress``.
@@ -537,6 +552,7 @@ def simulate(
     Returns:
       :class:`SimulationResult` with batch axis B first when batched.
     """
+    ensure_x64()
     table_t = jnp.asarray(efforts[0], jnp.float64)
     table_u = jnp.asarray(efforts[1], jnp.float64)
     if table_t.ndim != 1 or table_t.shape[0] < 1:
@@ -545,6 +561,12 @@ def simulate(
         raise ValueError(
             f"effort table must have shape ({table_t.shape[0]}, 6) or (B, {table_t.shape[0]}, 6)"
             f" to match its {table_t.shape[0]} times, got {table_u.shape}")
+    if table_t.shape[0] > 1 and not bool(jnp.all(jnp.diff(table_t) > 0)):
+        k = int(jnp.argmin(jnp.diff(table_t) > 0))
+        raise ValueError(f"effort table times must increase strictly; row {k + 1} "
+                         f"({float(table_t[k + 1])} s) follows {float(table_t[k])} s")
+    if not bool(jnp.all(jnp.isfinite(table_u))):
+        raise ValueError("effort table holds non-finite values")
     if not (dt > 0 and math.isfinite(dt)):
         raise ValueError(f"dt must be a positive number of seconds, got {dt}")
     t0 = float(table_t[0]) if t0 is None else float(t0)
@@ -582,16 +604,17 @@ def simulate(
     x0 = jnp.asarray(x0, jnp.float64)
     x0 = jnp.broadcast_to(x0, (B, 12)) if x0.ndim == 1 else x0
     if xp0 is None:
-        p_axis = 0 if bp else None
-        xp0 = jax.jit(jax.vmap(lambda p, x: forward_kinematics(p, x[:6]).xp,
-                               in_axes=(p_axis, 0)))(params, x0)
+        xp0 = _batched_fk(bp)(params, x0)
     xp0 = jnp.asarray(xp0, jnp.float64)
     xp0 = jnp.broadcast_to(xp0, (B, 18)) if xp0.ndim == 1 else xp0
-    fb_batched = feedback_args is not None and jax.tree.leaves(feedback_args) and all(
-        jnp.ndim(a) > 0 and jnp.shape(a)[0] == B and jnp.ndim(a) >= 2
-        for a in jax.tree.leaves(feedback_args))
+    if feedback_args_batched:
+        bad = [jnp.shape(a) for a in jax.tree.leaves(feedback_args)
+               if jnp.ndim(a) == 0 or jnp.shape(a)[0] != B]
+        if bad:
+            raise ValueError(f"feedback_args_batched: every leaf needs a leading axis of "
+                             f"{B}; got shapes {bad}")
     axes = (0 if bp else None, 0, 0, 0 if table_u.ndim == 3 else None,
-            0 if fb_batched else None)
+            0 if feedback_args_batched else None)
     fn = _batched_rollout(axes, feedback, max_steps, block, cond_max)
     batched_args = [params, x0, xp0, table_u, feedback_args]
 

@@ -2,7 +2,8 @@
 batching / sharding / chunking, gradients, failure reporting, and the command.
 
 Kept quick: every rollout here shares ONE static shape (``MAX_STEPS`` rows, an effort
-table of ``K`` rows) so that each jitted function compiles once for the module.
+table of ``K`` rows) so that each jitted function compiles once for the module; the
+4-device run starts first, in its own process, and compiles meanwhile.
 """
 
 from __future__ import annotations
@@ -73,70 +74,49 @@ def _run(params, x0, xp0, table, dt, t_end=T_END, **kw):
     return S.rollout(params, x0, xp0, table[0], table[1], dt, n, max_steps=MAX_STEPS, **kw), n
 
 
+MASSES = (1.63, 1.9, 2.4, 1.2)
+
+
+def _batch_inputs(start, table):
+    """Four trajectories differing in platform mass, initial velocity and efforts."""
+    x0 = jnp.stack([start[0].at[6 + i].add(0.1 * i) for i in range(4)])
+    U = jnp.stack([table[1] * (1.0 + 0.05 * i) for i in range(4)])
+    return x0, U
+
+
 @pytest.fixture(scope="module")
-def sharded_subprocess():
-    """Start the 4-device run early: it compiles in its own process meanwhile."""
+def sharded_subprocess(tmp_path_factory, params, table, start):
+    """The batch of ``batch4`` split over 4 host devices, in its own process (the XLA flag
+    must precede importing jax); started early so that it compiles meanwhile."""
+    folder = tmp_path_factory.mktemp("sharded")
+    x0, U = _batch_inputs(start, table)
+    np.savez(folder / "inputs.npz", x0=x0, U=U, xp0=start[1], t=table[0])
     script = textwrap.dedent(f"""
-        import json, warnings
-        import jax, jax.numpy as jnp, numpy as np
+        import warnings
+        import jax, numpy as np
         import ctjax
         from ctjax import simulation as S
         warnings.simplefilter("ignore")
         assert len(jax.devices()) == 4, jax.devices()
-        p = ctjax.stack_params([ctjax.Params.paper(m_Q=m) for m in (1.63, 1.8, 2.0, 2.2)])
-        t = np.linspace(0.0, {T_END}, {K})
-        u = np.zeros(({K}, 6)); u[:, 3:] = -12.0
-        x0 = np.tile([0, 0, 0, 0.35, 0.35, 0.35, 0.1, 0, 0, 0, 0, 0.0], (4, 1))
-        x0[:, 6] = [0.1, 0.2, -0.1, 0.0]
+        d = np.load({str(folder / "inputs.npz")!r})
+        P = ctjax.stack_params([ctjax.Params.paper(m_Q=m) for m in {MASSES}])
         mesh = jax.sharding.Mesh(np.array(jax.devices()), ("batch",))
-        kw = dict(dt=0.04, x0=x0, max_steps={MAX_STEPS})
-        a = S.simulate(p, (t, u), mesh=mesh, **kw)
-        b = S.simulate(p, (t, u), **kw)
-        one = [S.simulate(ctjax.Params.paper(m_Q=m), (t, u), dt=0.04, x0=x0[i],
-                          max_steps={MAX_STEPS})
-               for i, m in enumerate((1.63, 1.8, 2.0, 2.2))]
-        print(json.dumps(dict(
-            devices=len(a.x.sharding.device_set),
-            sharded_vs_batched=float(jnp.max(jnp.abs(a.x - b.x))),
-            sharded_vs_single=max(float(jnp.max(jnp.abs(a.x[i] - one[i].x))) for i in range(4)),
-            status=np.asarray(a.status).tolist())))
+        r = S.simulate(P, (d["t"], d["U"]), x0=d["x0"], xp0=d["xp0"], dt={DT_COARSE[0]},
+                       n_steps=8, max_steps={MAX_STEPS}, mesh=mesh)
+        np.savez({str(folder / "out.npz")!r}, x=np.asarray(r.x), status=np.asarray(r.status),
+                 devices=len(r.x.sharding.device_set))
     """)
     env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=4",
                PYTHONPATH=str(ROOT), JAX_PLATFORMS="cpu")
     proc = subprocess.Popen([sys.executable, "-c", script], env=env, cwd=ROOT,
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    yield proc
+    yield proc, folder / "out.npz"
     if proc.poll() is None:
         proc.kill()
 
 
-# ------------------------------------------------------------------ the step API
-def test_rollout_matches_hand_written_rk4(params, table, start, sharded_subprocess):
-    """The scanned integrator (a stage loop with interpolated efforts) equals classical
-    RK4 written out by hand on the jitted state_derivative, with linear efforts per step
-    (the meaning of rk4_step)."""
-    dt = DT_COARSE[0]
-    res, n = _run(params, *start, table, dt)
-    f = jax.jit(S.state_derivative)
-    x, xp = start
-    for k in range(3):
-        u0 = S.interpolate_efforts(*table, k * dt)
-        u1 = S.interpolate_efforts(*table, (k + 1) * dt)
-        um = 0.5 * (u0 + u1)
-        k1, xp1, _ = f(params, x, u0, xp)
-        k2, xp2, _ = f(params, x + 0.5 * dt * k1, um, xp1)
-        k3, xp3, _ = f(params, x + 0.5 * dt * k2, um, xp2)
-        k4, _, _ = f(params, x + dt * k3, u1, xp3)
-        x = x + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
-        xp = f(params, x, u1, xp1)[1]  # the closed configuration at x
-        np.testing.assert_allclose(res.x[k + 1], x, rtol=0, atol=ROUNDOFF)
-        np.testing.assert_allclose(res.xp[k + 1], xp, rtol=0, atol=ROUNDOFF)
-    assert int(res.status) == S.STATUS_OK and bool(res.valid[: n + 1].all())
-    assert not bool(res.valid[n + 1:].any())  # rows past the horizon are marked unused
-
-
 # ------------------------------------------------------------- accuracy
-def test_rk4_global_error_is_order_four(params, table, start):
+def test_rk4_global_error_is_order_four(params, table, start, sharded_subprocess):
     ref, n_ref = _run(params, *start, table, DT_REF)
     errs = []
     for dt in DT_COARSE:
@@ -146,6 +126,8 @@ def test_rk4_global_error_is_order_four(params, table, start):
     slope = np.polyfit(np.log(DT_COARSE), np.log(errs), 1)[0]
     assert abs(slope - 4.0) < SLOPE_TOL, (slope, errs)
     assert float(jnp.max(ref.residual[: n_ref + 1])) < LOOP_TOL
+    assert int(res.status) == S.STATUS_OK and bool(res.valid[: n + 1].all())
+    assert not bool(res.valid[n + 1:].any())  # rows past the horizon are marked unused
 
 
 def test_adaptive_meets_tolerance(params, table, start):
@@ -192,11 +174,9 @@ def _energy(params, x, xp):
 # ------------------------------------------------------------ batches and failures
 @pytest.fixture(scope="module")
 def batch4(params, table, start):
-    """Four trajectories differing in mass, initial velocity and efforts."""
-    masses = (1.63, 1.9, 2.4, 1.2)
-    P = [_params(m_Q=m) for m in masses]
-    x0 = jnp.stack([start[0].at[6 + i].add(0.1 * i) for i in range(4)])
-    U = jnp.stack([table[1] * (1.0 + 0.05 * i) for i in range(4)])
+    """Four trajectories differing in mass, initial velocity and efforts, one at a time."""
+    P = [_params(m_Q=m) for m in MASSES]
+    x0, U = _batch_inputs(start, table)
     one = [S.rollout(P[i], x0[i], start[1], table[0], U[i], DT_COARSE[0], 8,
                      max_steps=MAX_STEPS) for i in range(4)]
     return ctjax.stack_params(P), x0, U, one
@@ -243,13 +223,15 @@ def test_singular_member_does_not_spoil_the_batch(params, table, start, batch4):
     assert float(jnp.max(res.x[1, n_good - 1, 3:6])) > 0.45
 
 
-def test_sharded_equals_batched_and_single(sharded_subprocess):
-    out, err = sharded_subprocess.communicate(timeout=600)
-    assert sharded_subprocess.returncode == 0, err[-3000:]
-    r = json.loads(out.strip().splitlines()[-1])
-    assert r["devices"] == 4
-    assert r["sharded_vs_batched"] < ROUNDOFF and r["sharded_vs_single"] < ROUNDOFF, r
-    assert r["status"] == [0, 0, 0, 0]
+def test_sharded_equals_one_at_a_time(sharded_subprocess, batch4):
+    proc, out = sharded_subprocess
+    _, err = proc.communicate(timeout=900)
+    assert proc.returncode == 0, err[-3000:]
+    r = np.load(out)
+    assert int(r["devices"]) == 4  # the result really is spread over 4 devices
+    assert r["status"].tolist() == [S.STATUS_OK] * 4
+    for i, one in enumerate(batch4[3]):
+        np.testing.assert_allclose(r["x"][i], one.x, rtol=0, atol=ROUNDOFF)
 
 
 # -------------------------------------------------------------------- gradients

@@ -96,6 +96,8 @@ def run(args: argparse.Namespace) -> int:
         raise ValueError("give --efforts E.csv (or --paper eq42 for the Fig. 9-12 pipeline)")
     if not (args.dt > 0 and np.isfinite(args.dt)):
         raise ValueError(f"--dt must be a positive number of seconds, got {args.dt}")
+    import jax
+
     from ctjax.kinematics import KinematicsError, forward_kinematics
     from ctjax.simulation import STATUS_NAMES, STATUS_OK, simulate
 
@@ -107,7 +109,7 @@ def run(args: argparse.Namespace) -> int:
     u = np.column_stack([table[n] for n in EFFORT_NAMES])
     x0 = read_initial(args.initial) if args.initial is not None else np.concatenate(
         [np.zeros(3), np.full(3, DEFAULT_B), np.zeros(6)])
-    sol = forward_kinematics(params, x0[:6])
+    sol = jax.jit(forward_kinematics)(params, x0[:6])
     if not bool(sol.converged):
         where = args.initial if args.initial is not None else "the default initial state"
         raise KinematicsError(

@@ -111,7 +111,7 @@ def plot_error_growth(check, folder: str | Path) -> Path:
     ax.axhline(s["agreement_tol"], color="grey", lw=0.8, ls=":")
     ax.set_xlabel("t (s)")
     ax.set_ylabel("max |Xa_sim − Xa_desired| (rad or m)")
-    ax.set_title("Open-loop replay: exponential growth of round-off")
+    ax.set_title("Open-loop replay along Eq. 42: small errors grow exponentially")
     ax.grid(alpha=0.3, which="both")
     ax.legend(fontsize=8)
     fig.tight_layout()
