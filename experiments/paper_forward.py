@@ -70,7 +70,9 @@ def batch_example(params, folder: Path, batch: int, duration: float, dt: float,
     jax.block_until_ready(res.x)
     run = time.perf_counter() - t_r
     dev = jax.devices()[0]
+    # Error over the rows each trajectory reached (later rows repeat its last state).
     err = np.abs(np.asarray(res.x[:, :, :6]) - np.asarray(s.xa[::2])[None])
+    err = np.where(np.asarray(res.valid)[:, :, None], err, 0.0)
     out = {
         "batch": batch, "steps": n, "dt_s": dt, "chunk_size": chunk_size,
         "machine": f"{platform.processor() or platform.machine()}, {dev.platform} "
@@ -82,6 +84,7 @@ def batch_example(params, folder: Path, batch: int, duration: float, dt: float,
     write_table(folder / "batch.csv", {
         "m_Q": masses, "max_error_rad": err[:, :, :3].max(axis=(1, 2)),
         "max_error_m": err[:, :, 3:].max(axis=(1, 2)),
+        "t_stop": np.asarray(res.t_stop),
         "status": np.array(out["status"], dtype=object)})
     with atomic_path(folder / "batch.json") as tmp:
         tmp.write_text(json.dumps(out, indent=2) + "\n")

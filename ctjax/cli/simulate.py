@@ -56,7 +56,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="initial state, keys " + ", ".join(STATE_NAMES) + " (rad, m, rad/s, "
                    "m/s); missing keys: rest at home with b = 0.35 m")
     add_params_option(p)
-    p.add_argument("--dt", type=float, default=0.001, help="RK4 step in s (default 0.001)")
+    p.add_argument("--dt", type=float, default=0.001,
+                   help="RK4 step in s (default 0.001; with --paper 0.002)")
     p.add_argument("--output", required=True, type=Path, metavar="S.csv|DIR",
                    help="output CSV (or, with --paper, the output folder)")
     p.add_argument("--paper", choices=sorted(PATHS), default=None,
