@@ -782,7 +782,7 @@ def paper_forward_check(
         jax.vmap(lambda ti, xi: law(ti, xi, (Kp, Kd)))(cl.t, cl.x))
     lam, a, window = growth_rate_fit(tt, e_ol)
     beyond = np.nonzero(~(e_ol < agreement_tol))[0]
-    horizon = float(tt[beyond[0] - 1]) if beyond.size else float(tt[-1])
+    horizon = float(tt[max(beyond[0] - 1, 0)]) if beyond.size else float(tt[-1])
     summary = {
         "path": path, "duration_s": float(n * dt), "dt_s": dt,
         "growth_rate_per_s": lam, "fit_intercept": a, "fit_window_s": list(window),
