@@ -81,6 +81,22 @@ from ctjax.workspace import (
     workspace_map,
 )
 
+# isort: split
+# simulation (issue 4: batched forward simulation, Fig. 9-12 pipeline)
+from ctjax.simulation import (
+    STATUS_NAMES,
+    PaperCheck,
+    SimulationResult,
+    interpolate_efforts,
+    paper_forward_check,
+    pd_feedback,
+    rk4_step,
+    rollout,
+    rollout_adaptive,
+    simulate,
+    state_derivative,
+)
+
 __all__ = [
     "ACTIVE_NAMES", "BODY_NAMES", "COORD_NAMES", "PASSIVE_NAMES", "METHODS", "PATHS",
     "Params", "ParamsError", "ParamsWarning", "PrecisionError", "KinematicsError",
@@ -106,3 +122,8 @@ __all__ = [
 ]
 __all__ += ["REASONS", "SingularityWarning", "WorkspaceMap", "condition_numbers", "grid_axis",
             "singularity_warning", "workspace_map"]  # visualisation
+__all__ += [  # simulation
+    "STATUS_NAMES", "PaperCheck", "SimulationResult", "interpolate_efforts",
+    "paper_forward_check", "pd_feedback", "rk4_step", "rollout", "rollout_adaptive",
+    "simulate", "state_derivative",
+]
