@@ -5,6 +5,8 @@ Runs every experiment in turn, each into a sub-folder of ``--output``:
 * ``inverse_dynamics/``: efforts along Eq. 41 and Eq. 42 by virtual work and by
   Euler-Lagrange, their agreement (``paper_inverse_dynamics.py``);
 * ``workspace/``: workspace slices, point cloud, volume convergence (``workspace_map.py``);
+* ``paper_forward/``: Fig. 9-12, inverse then forward dynamics along Eq. 42, open-loop
+  error growth and closed-loop tracking (``paper_forward.py``);
 
 and the others listed in ``EXPERIMENTS`` below as they exist.  ``--quick`` passes
 ``--quick`` to each (coarser sampling, shorter runs).
@@ -24,6 +26,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 EXPERIMENTS: list[tuple[str, str]] = [
     ("paper_inverse_dynamics", "inverse_dynamics"),
     ("workspace_map", "workspace"),
+    ("paper_forward", "paper_forward"),
 ]
 
 

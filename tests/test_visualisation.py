@@ -24,8 +24,8 @@ from PIL import Image  # noqa: E402
 
 import ctjax  # noqa: E402
 from ctjax.cli import main as cli_main  # noqa: E402
-from ctjax.inverse_dynamics import follow_path  # noqa: E402
 from ctjax.geometry import constraint_residual  # noqa: E402
+from ctjax.inverse_dynamics import follow_path  # noqa: E402
 from ctjax.plots.animation import frame_indices  # noqa: E402
 from ctjax.plots.robot import draw_robot, from_plot, robot_geometry  # noqa: E402
 from ctjax.workspace import (  # noqa: E402
