@@ -41,6 +41,7 @@ __all__ = [
     "PinocchioRobot", "build_model", "to_pinocchio_q", "from_pinocchio_q",
     "closure_residual", "constraint_jacobian", "mass_matrix", "gravity_vector",
     "inverse_dynamics", "forward_dynamics", "body_placements", "point_positions",
+    "closure_drift", "closed_motion",
 ]
 
 _N = 24
@@ -229,6 +230,34 @@ def constraint_jacobian(robot: PinocchioRobot, q) -> np.ndarray:
         cm.calc(m, d, cd)  # contact placements oMc1, oMc2 at this q
     J = pin.getConstraintsJacobian(m, d, robot.constraint_models, robot.constraint_datas)
     return _from_pin_matrix(robot, np.asarray(J))
+
+
+def closure_drift(robot: PinocchioRobot, q, qd) -> np.ndarray:
+    """``Ȧ q̇`` (18,), m/s²: the closures' relative point acceleration at ``q̈ = 0``
+    (classical accelerations of the link tips minus those of A_i / C_i, world axes)."""
+    m, d = robot.model, robot.data
+    pin.forwardKinematics(m, d, to_pinocchio_q(robot, q), to_pinocchio_q(robot, qd), np.zeros(_N))
+    pin.updateFramePlacements(m, d)
+    lwa = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
+    acc = [pin.getFrameClassicalAcceleration(m, d, f, lwa).linear
+           for f in (*robot.tip_frames, *robot.point_frames)]
+    return (np.array(acc[:6]) - np.array(acc[6:])).reshape(_N - 6)
+
+
+def closed_motion(robot: PinocchioRobot, q, xad, xadd) -> tuple[np.ndarray, np.ndarray]:
+    """``(q̇, q̈)`` (24,) each, ctjax order, that keep the loops closed, from Pinocchio's
+    closure Jacobian and drift alone: ``A q̇ = 0``, ``A q̈ = −Ȧ q̇`` with the actuator
+    rates ``xad`` and accelerations ``xadd`` (6,) given (Eq. 31 without ctjax).
+
+    ``q`` (24,) must be closed (check with :func:`closure_residual`).
+    """
+    A = constraint_jacobian(robot, q)
+    Jp, Ja = A[:, :18], A[:, 18:]
+    xad, xadd = np.asarray(xad, float), np.asarray(xadd, float)
+    qd = np.concatenate([-np.linalg.solve(Jp, Ja @ xad), xad])
+    rhs = -closure_drift(robot, q, qd) - Ja @ xadd
+    qdd = np.concatenate([np.linalg.solve(Jp, rhs), xadd])
+    return qd, qdd
 
 
 # ------------------------------------------------------------------ dynamics

@@ -1,0 +1,397 @@
+"""The CT-3RPRS as a MuJoCo model (MJCF), and a stiff-servo tracking simulation.
+
+:func:`build_mjcf` writes the robot of a ctjax :class:`~ctjax.params.Params` as MJCF
+text: the same kinematic tree as the Pinocchio bridge (Q and P each a body with slide
+x, y, z and hinge z, y, x joints, which MuJoCo composes in order, so
+``R = Rz(phi) Ry(theta) Rx(psi)``, Eq. 2; per leg the hinge ``beta_i``, the slide
+``b_i`` and the two link hinges ``au_i``, ``ad_i``), six site-to-site ``connect``
+equalities for the spherical joints (Eq. 9), a motor on each active joint (order
+``[T1, T2, T3, F1, F2, F3]``, N m about the beta axes and N along the rails) and a
+keyframe ``home`` at the MODEL.md home pose (b = 0.35 m, beta = 0).  Joint names are
+ctjax's coordinate names (``xQ`` … ``b3``), so ``qpos`` maps to ctjax's ``q`` by name
+(:func:`to_mujoco_qpos` / :func:`from_mujoco_qpos`).
+
+MuJoCo refuses, at compile time, inertias that violate the triangle inequality of
+principal moments or have a zero principal moment.  The paper's ``I_Q`` does the
+former and the links, revolute actuators and carriages the latter, so
+:func:`adjust_inertia` applies MODEL.md's minimal adjustment: zero (or tiny) moments
+raised to ``min_moment`` (1e-9 kg m²), then the largest moment lowered onto the
+limit ``A + B``.  :func:`adjusted_params` gives the same change as a ``Params``, so
+that its effect on the efforts can be measured with ctjax itself.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import NamedTuple
+from xml.sax.saxutils import quoteattr
+
+import numpy as np
+
+from ctjax.geometry import ACTIVE_NAMES, COORD_NAMES, LEG_ANGLES, home_configuration
+from ctjax.params import Params
+
+__all__ = [
+    "MIN_MOMENT", "adjust_inertia", "adjusted_params", "build_mjcf", "load_model",
+    "to_mujoco_qpos", "from_mujoco_qpos", "closure_residual", "TrackingResult",
+    "track_path",
+]
+
+_MAX_OMEGA_DT = 0.6  # measured: omega dt = 0.5 is stable, 0.8 diverges (RK4, held efforts)
+MIN_MOMENT = 1e-9  # kg m²: zero principal moments are raised to this (MuJoCo needs > 0)
+_INERTIA_NAMES = ("I_Q", "I_BA", "I_RA", "I_SA", "I_Lu", "I_Ld")
+
+
+# ------------------------------------------------------------------ inertias
+def adjust_inertia(I, min_moment: float = MIN_MOMENT) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """MODEL.md's minimal change that makes an inertia acceptable to MuJoCo.
+
+    ``I`` (3, 3) kg m², symmetric.  Returns ``(I_new (3, 3), moments (3,), axes (3, 3))``:
+    the principal moments (ascending) after raising any below ``min_moment`` to it and
+    then lowering the largest onto ``A + B`` if ``A + B < C``; ``axes`` is a proper
+    rotation whose columns are the principal axes (``I_new = axes diag(moments) axesᵀ``).
+    An inertia that already qualifies comes back with its own moments (to round-off).
+    """
+    I = np.asarray(I, dtype=float)
+    w, V = np.linalg.eigh(0.5 * (I + I.T))
+    if np.linalg.det(V) < 0:
+        V[:, 2] = -V[:, 2]
+    w = np.maximum(w, min_moment)
+    if w[0] + w[1] < w[2]:
+        w[2] = w[0] + w[1]
+    return V @ np.diag(w) @ V.T, w, V
+
+
+def adjusted_params(params: Params, min_moment: float = MIN_MOMENT) -> Params:
+    """``params`` with every inertia replaced by :func:`adjust_inertia`'s (the MJCF's)."""
+    changes = {n: adjust_inertia(getattr(params, n), min_moment)[0] for n in _INERTIA_NAMES}
+    return params.replace(**changes)
+
+
+def _quat(R: np.ndarray) -> np.ndarray:
+    """Unit quaternion ``[w, x, y, z]`` of a rotation matrix (MuJoCo's order)."""
+    t = np.trace(R)
+    if t > 0:
+        s = 2.0 * math.sqrt(1.0 + t)
+        q = [0.25 * s, (R[2, 1] - R[1, 2]) / s, (R[0, 2] - R[2, 0]) / s, (R[1, 0] - R[0, 1]) / s]
+    else:
+        k = int(np.argmax(np.diag(R)))
+        i, j = (k + 1) % 3, (k + 2) % 3
+        s = 2.0 * math.sqrt(1.0 + R[k, k] - R[i, i] - R[j, j])
+        q = [0.0] * 4
+        q[0] = (R[j, i] - R[i, j]) / s
+        q[1 + k] = 0.25 * s
+        q[1 + i] = (R[i, k] + R[k, i]) / s
+        q[1 + j] = (R[j, k] + R[k, j]) / s
+    q = np.array(q)
+    return q / np.linalg.norm(q)
+
+
+def _rot(axis: str, a: float) -> np.ndarray:
+    c, s = math.cos(a), math.sin(a)
+    if axis == "x":
+        return np.array([[1, 0, 0], [0, c, -s], [0, s, c]])
+    if axis == "y":
+        return np.array([[c, 0, s], [0, 1, 0], [-s, 0, c]])
+    return np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]])
+
+
+def _v(x) -> str:
+    # repr round-trips a float64 exactly, so MuJoCo reads the very numbers we mean.
+    return " ".join(repr(float(v)) for v in np.ravel(x))
+
+
+# ---------------------------------------------------------------------- MJCF
+def build_mjcf(
+    params: Params,
+    *,
+    timestep: float = 1e-4,
+    integrator: str = "RK4",
+    solref: tuple[float, float] | None = None,
+    solimp: tuple[float, ...] = (0.9999, 0.9999, 0.001, 0.5, 2.0),
+    tolerance: float = 1e-12,
+    iterations: int = 200,
+    min_moment: float = MIN_MOMENT,
+    home_b: float = 0.35,
+) -> str:
+    """MJCF text (a string) of the robot described by ``params``.
+
+    Args:
+      params: robot parameters (SI units).
+      timestep: simulation step, s.
+      integrator: MuJoCo integrator (``"RK4"``, ``"Euler"``, ``"implicit"``, ``"implicitfast"``).
+      solref: ``(timeconst, dampratio)`` of the six closures; default
+        ``(2 timestep, 1)``, the stiffest MuJoCo accepts (its ``refsafe`` floor).
+      solimp: impedance of the closures (default 0.9999, MuJoCo's hardest).
+      tolerance, iterations: constraint solver (Newton) settings.
+      min_moment: floor of principal moments, kg m² (see :func:`adjust_inertia`).
+      home_b: rail position ``b`` of the ``home`` keyframe, m (beta = 0).
+    """
+    p = {k: np.asarray(v, float) for k, v in params.to_dict().items()}
+    if solref is None:
+        solref = (2.0 * timestep, 1.0)
+    h_r, h_s = float(p["h_r"]), float(p["h_s"])
+
+    def free_joints(suffix: str) -> str:
+        # Slides first, then hinges z, y, x: MuJoCo applies a body's joints in order.
+        return "".join([
+            f'<joint name="x{suffix}" type="slide" axis="1 0 0"/>',
+            f'<joint name="y{suffix}" type="slide" axis="0 1 0"/>',
+            f'<joint name="z{suffix}" type="slide" axis="0 0 1"/>',
+            f'<joint name="phi{suffix}" type="hinge" axis="0 0 1"/>',
+            f'<joint name="theta{suffix}" type="hinge" axis="0 1 0"/>',
+            f'<joint name="psi{suffix}" type="hinge" axis="1 0 0"/>',
+        ])
+
+    lines = [
+        '<mujoco model="ct3rprs">',
+        '  <!-- CT-3RPRS parallel robot, written by ctjax (conventions of shared/MODEL.md: '
+        'y up, SI units). Inertias adjusted for MuJoCo: see ctjax.bridges.mujoco_bridge. -->',
+        '  <compiler angle="radian" inertiafromgeom="false" autolimits="true"/>',
+        f'  <option timestep="{_v(timestep)}" gravity="0 {_v(-p["g"])} 0" '
+        f'integrator={quoteattr(integrator)} solver="Newton" tolerance="{_v(tolerance)}" '
+        f'iterations="{int(iterations)}" ls_tolerance="1e-12"/>',
+        '  <visual><global azimuth="120" elevation="-20"/></visual>',
+        '  <default><joint damping="0" armature="0" limited="false"/>'
+        '<geom contype="0" conaffinity="0" density="0" rgba="0.6 0.65 0.75 1"/>'
+        '<site size="0.008" rgba="0.9 0.3 0.2 1"/></default>',
+        '  <worldbody>',
+        '    <light pos="0 2 1" dir="0 -1 -0.5" directional="true"/>',
+        f'    <geom name="base" type="cylinder" size="{_v(p["r_o"] + 0.03)} 0.005" '
+        'zaxis="0 1 0" rgba="0.3 0.3 0.3 1"/>',
+    ]
+    for i, gamma in enumerate(LEG_ANGLES, start=1):
+        A = _rot("y", gamma) @ np.array([0.0, h_s, p["r_o"]])
+        lines.append(f'    <site name="A{i}" pos="{_v(A)}"/>')
+    # Platform Q.
+    lines += [
+        '    <body name="Q">',
+        '      ' + free_joints("Q"),
+        '      ' + _inertial_line(p["m_Q"], [0.0, -p["d_CQ"], 0.0], p["I_Q"], min_moment),
+        f'      <geom type="cylinder" size="{_v(p["r_Q"])} 0.005" zaxis="0 1 0" '
+        'rgba="0.2 0.5 0.8 0.8"/>',
+    ]
+    for i, gamma in enumerate(LEG_ANGLES, start=1):
+        C = _rot("y", gamma) @ np.array([0.0, -h_s, p["r_Q"]])
+        lines.append(f'      <site name="C{i}" pos="{_v(C)}"/>')
+    lines.append('    </body>')
+    # Middle plane P with plate BA and the three legs.
+    lines += [
+        '    <body name="BA">',
+        '      ' + free_joints("P"),
+        '      ' + _inertial_line(p["m_BA"], [0.0, 0.0, 0.0], p["I_BA"], min_moment),
+        f'      <geom type="cylinder" size="{_v(p["r_p"])} 0.005" zaxis="0 1 0"/>',
+    ]
+    for i, gamma in enumerate(LEG_ANGLES, start=1):
+        Ry = _rot("y", gamma)
+        Ru, Rd = _rot("z", -math.pi / 2), _rot("z", math.pi / 2)
+        Rx = _rot("x", -math.pi / 2)
+        lines += [
+            f'      <body name="RA{i}" pos="{_v(Ry @ [0, 0, p["r_p"]])}" quat="{_v(_quat(Ry))}">',
+            f'        <joint name="beta{i}" type="hinge" axis="0 0 1"/>',
+            '        ' + _inertial_line(p["m_RA"], [0.0, 0.0, p["d_CRA"]], p["I_RA"], min_moment),
+            '        <geom type="cylinder" size="0.012 0.01" rgba="0.8 0.6 0.2 1"/>',
+            f'        <body name="SA{i}" pos="0 0 {_v(-p["r_p"])}">',
+            f'          <joint name="b{i}" type="slide" axis="0 0 1"/>',
+            '          ' + _inertial_line(p["m_SA"], [0.0, 0.0, 0.0], p["I_SA"], min_moment),
+            f'          <geom type="box" size="0.015 {_v(h_r)} 0.015" rgba="0.8 0.6 0.2 1"/>',
+            # Upper hinge Rz(-π/2) Tx(-h_r) Rx(-π/2), lower Rz(+π/2) Tx(-h_r) Rx(-π/2) (Eq. 4).
+            f'          <body name="Lu{i}" pos="{_v(Ru @ [-h_r, 0, 0])}" quat="{_v(_quat(Ru @ Rx))}">',
+            f'            <joint name="au{i}" type="hinge" axis="0 0 1"/>',
+            '            ' + _inertial_line(p["m_u"], [0.0, p["d_CLu"], 0.0], p["I_Lu"], min_moment),
+            f'            <geom type="capsule" fromto="0 0 0 0 {_v(p["l_u"])} 0" size="0.008"/>',
+            f'            <site name="tip_u{i}" pos="0 {_v(p["l_u"])} 0"/>',
+            '          </body>',
+            f'          <body name="Ld{i}" pos="{_v(Rd @ [-h_r, 0, 0])}" quat="{_v(_quat(Rd @ Rx))}">',
+            f'            <joint name="ad{i}" type="hinge" axis="0 0 1"/>',
+            '            ' + _inertial_line(p["m_d"], [0.0, p["d_CLd"], 0.0], p["I_Ld"], min_moment),
+            f'            <geom type="capsule" fromto="0 0 0 0 {_v(p["l_d"])} 0" size="0.008"/>',
+            f'            <site name="tip_d{i}" pos="0 {_v(p["l_d"])} 0"/>',
+            '          </body>',
+            '        </body>',
+            '      </body>',
+        ]
+    lines += ['    </body>', '  </worldbody>', '  <equality>']
+    sr, si = _v(solref), _v(solimp)
+    for k in ("d1", "d2", "d3", "u1", "u2", "u3"):  # MODEL.md's Eq. 9 order
+        other = ("A" if k[0] == "d" else "C") + k[1]
+        lines.append(f'    <connect name="closure_{k}" site1="tip_{k}" site2="{other}" '
+                     f'solref="{sr}" solimp="{si}"/>')
+    lines += ['  </equality>', '  <actuator>']
+    for name, joint in zip(("T1", "T2", "T3", "F1", "F2", "F3"), ACTIVE_NAMES, strict=True):
+        lines.append(f'    <motor name="{name}" joint="{joint}" gear="1"/>')
+    lines += ['  </actuator>', '  <keyframe>']
+    q_home = np.asarray(home_configuration(params, home_b))
+    lines.append(f'    <key name="home" qpos="{_v(q_home[_mj_perm()])}"/>')
+    lines += ['  </keyframe>', '</mujoco>', '']
+    return "\n".join(lines)
+
+
+def _inertial_line(mass, com, I, min_moment: float) -> str:
+    _, w, V = adjust_inertia(I, min_moment)
+    return (f'<inertial pos="{_v(com)}" quat="{_v(_quat(V))}" mass="{_v(mass)}" '
+            f'diaginertia="{_v(w)}"/>')
+
+
+def _mj_perm() -> np.ndarray:
+    """``qpos = q[perm]`` for the joint order :func:`build_mjcf` declares."""
+    names = [f"{c}Q" for c in ("x", "y", "z", "phi", "theta", "psi")]
+    names += [f"{c}P" for c in ("x", "y", "z", "phi", "theta", "psi")]
+    for i in (1, 2, 3):
+        names += [f"beta{i}", f"b{i}", f"au{i}", f"ad{i}"]
+    return np.array([COORD_NAMES.index(n) for n in names])
+
+
+def load_model(params: Params, **options):
+    """``mujoco.MjModel`` compiled from :func:`build_mjcf` (same keyword options)."""
+    import mujoco
+
+    return mujoco.MjModel.from_xml_string(build_mjcf(params, **options))
+
+
+# ------------------------------------------------------------ coordinate map
+def _qpos_index(model) -> np.ndarray:
+    """``qpos[idx] = q`` : ctjax coordinate k sits at ``qpos[idx[k]]`` (by joint name)."""
+    return np.array([model.joint(n).qposadr[0] for n in COORD_NAMES])
+
+
+def to_mujoco_qpos(model, q24) -> np.ndarray:
+    """ctjax ``q`` (24,) → MuJoCo ``qpos`` (nq,) (also for rates: every joint is 1-dof)."""
+    out = np.zeros(model.nq)
+    out[_qpos_index(model)] = np.asarray(q24, float)
+    return out
+
+
+def from_mujoco_qpos(model, qpos) -> np.ndarray:
+    """MuJoCo ``qpos`` (or ``qvel``) → ctjax order (24,)."""
+    return np.asarray(qpos, float)[_qpos_index(model)]
+
+
+def closure_residual(model, data) -> np.ndarray:
+    """``tip − point`` of the six closures (18,), m, world, MODEL.md order; needs the
+    site positions of ``data`` to be current (``mj_kinematics`` or a step)."""
+    out = []
+    for k in ("d1", "d2", "d3", "u1", "u2", "u3"):
+        other = ("A" if k[0] == "d" else "C") + k[1]
+        out.append(data.site(f"tip_{k}").xpos - data.site(other).xpos)
+    return np.concatenate(out)
+
+
+# ------------------------------------------------------------- simulation
+class TrackingResult(NamedTuple):
+    """A MuJoCo run along a prescribed actuator path.
+
+    ``t`` (T,) s, the mid-times of the steps, at which ``efforts`` (T, 6)
+    ``[T1..3, F1..3]`` (N m, N), each held over its step, are best compared with a
+    smooth effort; ``tracking_error`` (T, 6) ``Xa − Xa_ref`` at the start of each step
+    (rad, m); ``closure`` (T,) max-norm of the loop residual, m.
+    """
+
+    t: np.ndarray
+    efforts: np.ndarray
+    tracking_error: np.ndarray
+    closure: np.ndarray
+
+
+def track_path(
+    params: Params,
+    path,
+    t_end: float,
+    *,
+    timestep: float = 1e-4,
+    omega: float = 2000.0,
+    zeta: float = 1.0,
+    effective_inertia=None,
+    feedforward=None,
+    q0=None,
+    record_every: int = 1,
+    **options,
+) -> TrackingResult:
+    """Drive the active joints along ``path`` with stiff PD servos, as Simscape's
+    motion input does, and record the efforts the servos apply.
+
+    The effort of joint j over a step is ``u = u_ff + k_j (x_ref − x) + c_j (ẋ_ref − ẋ)``
+    evaluated at the start of the step and held (MuJoCo motors), with
+    ``k_j = m_j ω²``, ``c_j = 2 ζ m_j ω``: a critically damped servo of bandwidth
+    ``omega`` rad/s on the effective inertia ``m_j`` (kg m² or kg, (6,)).  The servo
+    error, and with it the effort error, falls as ``1/ω²``.
+
+    Args:
+      path: ``t -> Xa`` (6,), e.g. ``ctjax.trajectories.eq41``; its rates and
+        accelerations come from :func:`ctjax.trajectories.sample`.
+      t_end: duration, s.
+      effective_inertia: (6,) the ``m_j``; default the diagonal of MuJoCo's tree mass
+        matrix at the start (only a gain scale, not an input of the result).
+      feedforward: optional ``t -> u_ff`` (6,); ``None`` for a pure servo (the result
+        then owes nothing to ctjax's dynamics).
+      q0: closed start configuration (24,), ctjax order, on the path at t = 0; by
+        default the ``home`` keyframe (both paper paths start there when b(0) = 0.35).
+      record_every: keep one step in this many.
+      options: passed to :func:`build_mjcf`.
+    """
+    import mujoco
+
+    from ctjax.trajectories import sample
+
+    m = load_model(params, timestep=timestep, **options)
+    d = mujoco.MjData(m)
+    if q0 is None:
+        mujoco.mj_resetDataKeyframe(m, d, m.key("home").id)
+    else:
+        d.qpos[:] = to_mujoco_qpos(m, q0)
+    n_steps = int(round(t_end / timestep))
+    t_grid = np.arange(n_steps) * timestep
+    ref = sample(path, t_grid)
+    xa_ref, xad_ref = np.asarray(ref.xa), np.asarray(ref.xad)
+    # The start must be on the path with its velocity: q̇(0) from the tree's closure
+    # Jacobian at q0 (a least-squares solve of A q̇ = 0 with the active rates given).
+    idx_q = _qpos_index(m)
+    dof = np.array([m.jnt_dofadr[m.joint(n).id] for n in COORD_NAMES])
+    d.qvel[:] = 0.0
+    d.qvel[dof] = _closed_velocity(m, d, dof, xad_ref[0])
+    mujoco.mj_forward(m, d)
+    act_q, act_v = idx_q[18:], dof[18:]
+    if effective_inertia is None:
+        M = np.zeros((m.nv, m.nv))
+        mujoco.mj_fullM(m, d, M)
+        effective_inertia = np.diag(M)[act_v]
+    mj = np.asarray(effective_inertia, float)
+    kp, kv = mj * omega**2, 2.0 * zeta * mj * omega
+    ff = None if feedforward is None else np.asarray(
+        [feedforward(tk + 0.5 * timestep) for tk in t_grid])
+    if omega * timestep > _MAX_OMEGA_DT:
+        raise ValueError(
+            f"servo bandwidth omega = {omega:g} rad/s is unstable at timestep = {timestep:g} s "
+            f"(needs omega * timestep <= {_MAX_OMEGA_DT}); lower omega or the time step")
+    # u = kp (x_ref - x) + kv (xd_ref - xd) + u_ff = base - kp x - kv xd, with base known.
+    base = kp * xa_ref + kv * xad_ref + (0.0 if ff is None else ff)
+    n_rec = (n_steps + record_every - 1) // record_every
+    eff = np.zeros((n_rec, 6))
+    err = np.zeros((n_rec, 6))
+    clo = np.zeros(n_rec)
+    qpos, qvel, ctrl = d.qpos, d.qvel, d.ctrl
+    tip_ids = [m.site(f"tip_{k}").id for k in ("d1", "d2", "d3", "u1", "u2", "u3")]
+    pt_ids = [m.site(n).id for n in ("A1", "A2", "A3", "C1", "C2", "C3")]
+    for k in range(n_steps):
+        x, xd = qpos[act_q], qvel[act_v]
+        u = base[k] - kp * x - kv * xd
+        ctrl[:] = u
+        if k % record_every == 0:
+            r = k // record_every
+            eff[r], err[r] = u, x - xa_ref[k]
+            clo[r] = np.abs(d.site_xpos[tip_ids] - d.site_xpos[pt_ids]).max()
+            if not np.isfinite(u).all():
+                raise RuntimeError(f"MuJoCo run diverged at t = {t_grid[k]:.6g} s")
+        mujoco.mj_step(m, d)
+    return TrackingResult(t_grid[::record_every] + 0.5 * timestep, eff, err, clo)
+
+
+def _closed_velocity(m, d, dof, xad) -> np.ndarray:
+    """ctjax-ordered ``q̇`` (24,) with the given active rates that keeps the loops
+    closed, from MuJoCo's own equality-constraint Jacobian (``efc_J``)."""
+    import mujoco
+
+    mujoco.mj_forward(m, d)
+    J = np.asarray(d.efc_J).reshape(d.nefc, m.nv)[:, dof]  # (18, 24), ctjax column order
+    Jp, Ja = J[:, :18], J[:, 18:]
+    return np.concatenate([-np.linalg.solve(Jp, Ja @ xad), xad])
