@@ -34,7 +34,7 @@ from ctjax.params import Params
 __all__ = [
     "MIN_MOMENT", "adjust_inertia", "adjusted_params", "build_mjcf", "load_model",
     "to_mujoco_qpos", "from_mujoco_qpos", "closure_residual", "TrackingResult",
-    "track_path",
+    "track_path", "closed_loop_inertia",
 ]
 
 _MAX_OMEGA_DT = 0.6  # measured: omega dt = 0.5 is stable, 0.8 diverges (RK4, held efforts)
@@ -310,18 +310,19 @@ def track_path(
     """Drive the active joints along ``path`` with stiff PD servos, as Simscape's
     motion input does, and record the efforts the servos apply.
 
-    The effort of joint j over a step is ``u = u_ff + k_j (x_ref − x) + c_j (ẋ_ref − ẋ)``
-    evaluated at the start of the step and held (MuJoCo motors), with
-    ``k_j = m_j ω²``, ``c_j = 2 ζ m_j ω``: a critically damped servo of bandwidth
-    ``omega`` rad/s on the effective inertia ``m_j`` (kg m² or kg, (6,)).  The servo
-    error, and with it the effort error, falls as ``1/ω²``.
+    The efforts over a step are ``u = u_ff + K (x_ref − x) + C (ẋ_ref − ẋ)`` (6,),
+    evaluated at the start of the step and held (MuJoCo motors), with ``K = M̃ ω²``,
+    ``C = 2 ζ M̃ ω``: a critically damped servo of bandwidth ``omega`` rad/s in every
+    mode of the closed-loop inertia ``M̃`` (6, 6), refreshed along the run.  The servo error, and
+    with it the effort error, falls as ``1/ω²``.
 
     Args:
       path: ``t -> Xa`` (6,), e.g. ``ctjax.trajectories.eq41``; its rates and
         accelerations come from :func:`ctjax.trajectories.sample`.
       t_end: duration, s.
-      effective_inertia: (6,) the ``m_j``; default the diagonal of MuJoCo's tree mass
-        matrix at the start (only a gain scale, not an input of the result).
+      effective_inertia: a fixed ``M̃₀`` (6, 6) or diagonal (6,) for the gains; by
+        default :func:`closed_loop_inertia` (from MuJoCo alone) at every step.  Gains only shape the servo error, they are
+        no input of the recorded efforts.
       feedforward: optional ``t -> u_ff`` (6,); ``None`` for a pure servo (the result
         then owes nothing to ctjax's dynamics).
       q0: closed start configuration (24,), ctjax order, on the path at t = 0; by
@@ -333,6 +334,10 @@ def track_path(
 
     from ctjax.trajectories import sample
 
+    if omega * timestep > _MAX_OMEGA_DT:
+        raise ValueError(
+            f"servo bandwidth omega = {omega:g} rad/s is unstable at timestep = {timestep:g} s "
+            f"(needs omega * timestep <= {_MAX_OMEGA_DT}); lower omega or the time step")
     m = load_model(params, timestep=timestep, **options)
     d = mujoco.MjData(m)
     if q0 is None:
@@ -343,28 +348,31 @@ def track_path(
     t_grid = np.arange(n_steps) * timestep
     ref = sample(path, t_grid)
     xa_ref, xad_ref = np.asarray(ref.xa), np.asarray(ref.xad)
-    # The start must be on the path with its velocity: q̇(0) from the tree's closure
-    # Jacobian at q0 (a least-squares solve of A q̇ = 0 with the active rates given).
+    # Start on the path with its velocity: q̇(0) from MuJoCo's closure Jacobian at q0
+    # (A q̇ = 0 with the active rates given).
     idx_q = _qpos_index(m)
     dof = np.array([m.jnt_dofadr[m.joint(n).id] for n in COORD_NAMES])
     d.qvel[:] = 0.0
     d.qvel[dof] = _closed_velocity(m, d, dof, xad_ref[0])
     mujoco.mj_forward(m, d)
     act_q, act_v = idx_q[18:], dof[18:]
-    if effective_inertia is None:
-        M = np.zeros((m.nv, m.nv))
-        mujoco.mj_fullM(m, d, M)
-        effective_inertia = np.diag(M)[act_v]
-    mj = np.asarray(effective_inertia, float)
-    kp, kv = mj * omega**2, 2.0 * zeta * mj * omega
-    ff = None if feedforward is None else np.asarray(
+    fixed = effective_inertia is not None
+    ff = np.zeros((n_steps, 6)) if feedforward is None else np.asarray(
         [feedforward(tk + 0.5 * timestep) for tk in t_grid])
-    if omega * timestep > _MAX_OMEGA_DT:
-        raise ValueError(
-            f"servo bandwidth omega = {omega:g} rad/s is unstable at timestep = {timestep:g} s "
-            f"(needs omega * timestep <= {_MAX_OMEGA_DT}); lower omega or the time step")
-    # u = kp (x_ref - x) + kv (xd_ref - xd) + u_ff = base - kp x - kv xd, with base known.
-    base = kp * xa_ref + kv * xad_ref + (0.0 if ff is None else ff)
+
+    def gains():
+        # Matrix gains on the closed-loop inertia place every mode of the servo error at
+        # omega, critically damped; diagonal gains on the coupled M̃ leave slow,
+        # underdamped modes (measured: a start-up transient decaying at ~100 1/s with
+        # omega = 1e4 rad/s); M̃ frozen at the start lets a mode drift past the
+        # stability limit along the path (measured: Eq. 42 diverged at 0.47 s); and M̃
+        # refreshed in jumps (every 5 ms) jolts the servo (~1 % effort spikes).  So M̃
+        # follows the run step by step, from the last step's own qM and efc_J.
+        M_t = np.asarray(effective_inertia if fixed else
+                         closed_loop_inertia(m, d, forward=False), float)
+        M_t = np.diag(M_t) if M_t.ndim == 1 else M_t
+        return M_t * omega**2, 2.0 * zeta * M_t * omega
+
     n_rec = (n_steps + record_every - 1) // record_every
     eff = np.zeros((n_rec, 6))
     err = np.zeros((n_rec, 6))
@@ -372,18 +380,41 @@ def track_path(
     qpos, qvel, ctrl = d.qpos, d.qvel, d.ctrl
     tip_ids = [m.site(f"tip_{k}").id for k in ("d1", "d2", "d3", "u1", "u2", "u3")]
     pt_ids = [m.site(n).id for n in ("A1", "A2", "A3", "C1", "C2", "C3")]
+    bad = [int(w) for w in (mujoco.mjtWarning.mjWARN_BADQPOS, mujoco.mjtWarning.mjWARN_BADQVEL,
+                            mujoco.mjtWarning.mjWARN_BADQACC, mujoco.mjtWarning.mjWARN_BADCTRL)]
     for k in range(n_steps):
+        kp, kv = gains()
         x, xd = qpos[act_q], qvel[act_v]
-        u = base[k] - kp * x - kv * xd
+        u = kp @ (xa_ref[k] - x) + kv @ (xad_ref[k] - xd) + ff[k]
         ctrl[:] = u
         if k % record_every == 0:
             r = k // record_every
             eff[r], err[r] = u, x - xa_ref[k]
             clo[r] = np.abs(d.site_xpos[tip_ids] - d.site_xpos[pt_ids]).max()
-            if not np.isfinite(u).all():
+            if not np.isfinite(u).all() or any(d.warning[w].number for w in bad):
                 raise RuntimeError(f"MuJoCo run diverged at t = {t_grid[k]:.6g} s")
         mujoco.mj_step(m, d)
     return TrackingResult(t_grid[::record_every] + 0.5 * timestep, eff, err, clo)
+
+
+def closed_loop_inertia(m, d, *, forward: bool = True) -> np.ndarray:
+    """``M̃ = Nᵀ M N`` (6, 6) at ``d``'s configuration from MuJoCo's own mass matrix and
+    closure Jacobian (``N = [−J_p⁻¹ J_a; I]``, Eq. 31–33), actuator order, kg m² / kg.
+
+    With ``forward=False`` it uses ``d``'s current ``qM`` and ``efc_J`` as they are
+    (after a step: those of its last stage), without running ``mj_forward``.
+    """
+    import mujoco
+
+    if forward:
+        mujoco.mj_forward(m, d)
+    dof = np.array([m.jnt_dofadr[m.joint(n).id] for n in COORD_NAMES])
+    J = np.asarray(d.efc_J).reshape(d.nefc, m.nv)[:18][:, dof]
+    N = np.concatenate([-np.linalg.solve(J[:, :18], J[:, 18:]), np.eye(6)])
+    M = np.zeros((m.nv, m.nv))
+    mujoco.mj_fullM(m, d, M)
+    M = M[np.ix_(dof, dof)]
+    return N.T @ M @ N
 
 
 def _closed_velocity(m, d, dof, xad) -> np.ndarray:
@@ -392,6 +423,6 @@ def _closed_velocity(m, d, dof, xad) -> np.ndarray:
     import mujoco
 
     mujoco.mj_forward(m, d)
-    J = np.asarray(d.efc_J).reshape(d.nefc, m.nv)[:, dof]  # (18, 24), ctjax column order
+    J = np.asarray(d.efc_J).reshape(d.nefc, m.nv)[:18][:, dof]  # (18, 24), ctjax columns
     Jp, Ja = J[:, :18], J[:, 18:]
     return np.concatenate([-np.linalg.solve(Jp, Ja @ xad), xad])

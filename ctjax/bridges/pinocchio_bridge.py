@@ -41,7 +41,7 @@ __all__ = [
     "PinocchioRobot", "build_model", "to_pinocchio_q", "from_pinocchio_q",
     "closure_residual", "constraint_jacobian", "mass_matrix", "gravity_vector",
     "inverse_dynamics", "forward_dynamics", "body_placements", "point_positions",
-    "closure_drift", "closed_motion",
+    "closure_drift", "closed_motion", "inverse_dynamics_path",
 ]
 
 _N = 24
@@ -317,3 +317,15 @@ def forward_dynamics(robot: PinocchioRobot, q, qd, efforts, *, return_lambda: bo
 
 def _contact_forces(robot: PinocchioRobot):
     return [cd.contact_force for cd in robot.constraint_datas]
+
+
+def inverse_dynamics_path(robot: PinocchioRobot, q, xad, xadd) -> tuple[np.ndarray, np.ndarray]:
+    """Efforts (T, 6) and reactions ``λ`` (T, 18) along rows of closed configurations
+    ``q`` (T, 24) and actuator rates / accelerations (T, 6): :func:`closed_motion`
+    then :func:`inverse_dynamics`, row by row (Pinocchio only)."""
+    q, xad, xadd = (np.asarray(a, float) for a in (q, xad, xadd))
+    eff, lam = np.zeros((len(q), 6)), np.zeros((len(q), _N - 6))
+    for k in range(len(q)):
+        qd, qdd = closed_motion(robot, q[k], xad[k], xadd[k])
+        eff[k], lam[k] = inverse_dynamics(robot, q[k], qd, qdd)
+    return eff, lam
