@@ -70,6 +70,10 @@ from ctjax.virtual_work import (
     reduced_model_fast,
 )
 
+# isort: split
+# engine bridges (issue 3): the package only; its modules import pin / mujoco on use.
+from ctjax import bridges
+
 __all__ = [
     "ACTIVE_NAMES", "BODY_NAMES", "COORD_NAMES", "PASSIVE_NAMES", "METHODS", "PATHS",
     "Params", "ParamsError", "ParamsWarning", "PrecisionError", "KinematicsError",
@@ -93,3 +97,4 @@ __all__ = [
     # inverse dynamics along motions
     "kinematic_state", "inverse_dynamics", "follow_path", "inverse_dynamics_path",
 ]
+__all__ += ["bridges"]  # engine bridges (issue 3)

@@ -33,6 +33,7 @@ import argparse
 import time
 from pathlib import Path
 
+import jax
 import numpy as np
 
 import ctjax
@@ -82,12 +83,14 @@ def run_path(name: str, params, adjusted, robot, args, t_end: float) -> dict:
     t_mj = time.perf_counter() - t0
     s = sample(path, mj.t)
     ref = ctjax.inverse_dynamics_path(params, s.xa, s.xad, s.xadd)
-    ref_adj = ctjax.inverse_dynamics_path(adjusted, s.xa, s.xad, s.xadd)
+    jax.block_until_ready(ref)
+    ref_adj = jax.block_until_ready(ctjax.inverse_dynamics_path(adjusted, s.xa, s.xad, s.xadd))
     for r in (ref, ref_adj):
         if not np.asarray(r.converged).all():
             raise RuntimeError(f"{name}: ctjax kinematics failed along the path")
     q = np.asarray(ref.q)
-    closure = max(np.abs(pnb.closure_residual(robot, qk)).max() for qk in q[:: max(1, len(q) // 50)])
+    every_50th = q[:: max(1, len(q) // 50)]
+    closure = max(np.abs(pnb.closure_residual(robot, qk)).max() for qk in every_50th)
     eff_pin, lam_pin = pnb.inverse_dynamics_path(robot, q, s.xad, s.xadd)
     return dict(
         t=np.asarray(mj.t), ctjax=np.asarray(ref.efforts), ctjax_adj=np.asarray(ref_adj.efforts),
@@ -127,7 +130,8 @@ def convergence(params, adjusted, args, t_end: float) -> list[dict]:
         ok = mj.t >= CONVERGENCE_SETTLE
         mx, rms = agreement(ref[ok], mj.efforts[ok])
         out.append(dict(omega=omega, timestep=dt, max_pct=float(mx.max()),
-                        rms_pct=float(rms.max()), **{f"max_{e}": mx[j] for j, e in enumerate(EFFORTS)},
+                        rms_pct=float(rms.max()),
+                        **{f"max_{e}": mx[j] for j, e in enumerate(EFFORTS)},
                         tracking=float(np.abs(mj.tracking_error[ok]).max())))
         print(f"  omega = {omega:7.0f} rad/s, dt = {dt:.1e} s: worst max error "
               f"{mx.max():.2e} % of peak, worst RMS {rms.max():.2e} %")
@@ -136,6 +140,11 @@ def convergence(params, adjusted, args, t_end: float) -> list[dict]:
 
 def main(argv=None) -> int:
     args = parse_args(argv)
+    # Measured: with asynchronous CPU dispatch this script hung for good, twice in five
+    # runs, on a 2-core machine, in np.asarray of an inverse_dynamics_path result while
+    # a second one was queued (every XLA thread idle).  Synchronous dispatch costs
+    # nothing here (each call is consumed at once).
+    jax.config.update("jax_cpu_enable_async_dispatch", False)
     t_end = args.t_end if args.t_end is not None else (1.0 if args.quick else 10.0)
     out = Path(args.output)
     params = ctjax.Params.paper()

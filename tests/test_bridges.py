@@ -30,17 +30,18 @@ GEOM_TOL = 1e-12      # m: both engines compose the same transforms; round-off o
 MATRIX_RTOL = 1e-12   # relative to the largest entry: same kinetic energy, same coordinates
 ID_TOL = 1e-9         # of each effort's peak: the issue's round-off target for Pinocchio
 FD_RTOL = 1e-9        # relative: KKT solve vs ctjax's null-space reduction (cond ~1e3)
-# MuJoCo servo run along Eq. 41 (0.2 s, dt = 5e-5 s, omega = 1e4 rad/s) against ctjax on
-# the same (adjusted) inertias: measured max 2.6e-3 % of peak (T2, worst) over 1 s of
-# this run (experiments/engine_validation.py); the bound is the issue's target, 4x above.
-MUJOCO_PCT = 0.01
+# MuJoCo servo run along Eq. 41 (dt = 1e-4 s, omega = 5000 rad/s) against ctjax on the
+# same (adjusted) inertias, after 10 ms of start-up: measured max 2.7e-4 % of each
+# effort's peak (F2, worst) over 0.2 s and over 1 s (/tmp measurement, see the README);
+# the bound is 4x that, and 10x tighter than the issue's target of 0.01 %.
+MUJOCO_PCT = 1e-3
 
 
 def _other_params() -> ctjax.Params:
     I_Q = np.array([[0.035, 0.001, 0.0], [0.001, 0.05, 0.002], [0.0, 0.002, 0.03]])
     return ctjax.Params.paper(
-        l_u=0.36, l_d=0.31, r_Q=0.21, r_o=0.26, h_r=0.025, h_s=0.035, r_p=0.08,
-        d_CQ=0.02, d_CRA=0.015, d_CLu=0.17, d_CLd=0.14, m_Q=2.1, m_BA=0.2, m_RA=0.15,
+        l_u=0.34, l_d=0.32, r_Q=0.23, r_o=0.25, h_r=0.028, h_s=0.032, r_p=0.09,
+        d_CQ=0.02, d_CRA=0.015, d_CLu=0.16, d_CLd=0.15, m_Q=2.1, m_BA=0.2, m_RA=0.15,
         m_SA=0.7, m_u=0.95, m_d=0.8, g=9.81, I_Q=I_Q,
         I_Lu=np.diag([0.012, 0.0001, 0.012]), I_Ld=np.diag([0.009, 0.0, 0.0085]))
 
@@ -233,10 +234,11 @@ def test_mujoco_servo_efforts_along_eq41():
     """Simulated efforts along Eq. 41 (0.2 s) within the measured bound of ctjax's."""
     params = PARAMS["paper"]
     adjusted = mjb.adjusted_params(params)
-    run = mjb.track_path(params, PATHS["eq41"], 0.2, timestep=5e-5, omega=1e4, record_every=20)
+    run = mjb.track_path(params, PATHS["eq41"], 0.2, timestep=1e-4, omega=5000.0,
+                         record_every=10)
     s = sample("eq41", run.t)
     ref = np.asarray(ctjax.inverse_dynamics_path(adjusted, s.xa, s.xad, s.xadd).efforts)
-    settled = run.t >= 0.01  # the servo starts from zero effort: 100 time constants
+    settled = run.t >= 0.01  # the servo starts from zero effort: 50 time constants
     mx, _ = agreement(ref[settled], run.efforts[settled])
     assert mx.max() < MUJOCO_PCT, mx
     assert run.closure[settled].max() < 1e-8
@@ -244,7 +246,7 @@ def test_mujoco_servo_efforts_along_eq41():
 
 def test_track_path_refuses_unstable_gains():
     with pytest.raises(ValueError, match="omega"):
-        mjb.track_path(PARAMS["paper"], PATHS["eq41"], 0.01, timestep=1e-4, omega=1e4)
+        mjb.track_path(PARAMS["paper"], PATHS["eq41"], 0.01, timestep=1e-4, omega=2e4)
 
 
 def test_export_mjcf_command(tmp_path):

@@ -186,6 +186,9 @@ def build_mjcf(
         Ry = _rot("y", gamma)
         Ru, Rd = _rot("z", -math.pi / 2), _rot("z", math.pi / 2)
         Rx = _rot("x", -math.pi / 2)
+        mm = min_moment
+        pos_u, quat_u = _v(Ru @ [-h_r, 0, 0]), _v(_quat(Ru @ Rx))
+        pos_d, quat_d = _v(Rd @ [-h_r, 0, 0]), _v(_quat(Rd @ Rx))
         lines += [
             f'      <body name="RA{i}" pos="{_v(Ry @ [0, 0, p["r_p"]])}" quat="{_v(_quat(Ry))}">',
             f'        <joint name="beta{i}" type="hinge" axis="0 0 1"/>',
@@ -196,15 +199,15 @@ def build_mjcf(
             '          ' + _inertial_line(p["m_SA"], [0.0, 0.0, 0.0], p["I_SA"], min_moment),
             f'          <geom type="box" size="0.015 {_v(h_r)} 0.015" rgba="0.8 0.6 0.2 1"/>',
             # Upper hinge Rz(-π/2) Tx(-h_r) Rx(-π/2), lower Rz(+π/2) Tx(-h_r) Rx(-π/2) (Eq. 4).
-            f'          <body name="Lu{i}" pos="{_v(Ru @ [-h_r, 0, 0])}" quat="{_v(_quat(Ru @ Rx))}">',
+            f'          <body name="Lu{i}" pos="{pos_u}" quat="{quat_u}">',
             f'            <joint name="au{i}" type="hinge" axis="0 0 1"/>',
-            '            ' + _inertial_line(p["m_u"], [0.0, p["d_CLu"], 0.0], p["I_Lu"], min_moment),
+            '            ' + _inertial_line(p["m_u"], [0.0, p["d_CLu"], 0.0], p["I_Lu"], mm),
             f'            <geom type="capsule" fromto="0 0 0 0 {_v(p["l_u"])} 0" size="0.008"/>',
             f'            <site name="tip_u{i}" pos="0 {_v(p["l_u"])} 0"/>',
             '          </body>',
-            f'          <body name="Ld{i}" pos="{_v(Rd @ [-h_r, 0, 0])}" quat="{_v(_quat(Rd @ Rx))}">',
+            f'          <body name="Ld{i}" pos="{pos_d}" quat="{quat_d}">',
             f'            <joint name="ad{i}" type="hinge" axis="0 0 1"/>',
-            '            ' + _inertial_line(p["m_d"], [0.0, p["d_CLd"], 0.0], p["I_Ld"], min_moment),
+            '            ' + _inertial_line(p["m_d"], [0.0, p["d_CLd"], 0.0], p["I_Ld"], mm),
             f'            <geom type="capsule" fromto="0 0 0 0 {_v(p["l_d"])} 0" size="0.008"/>',
             f'            <site name="tip_d{i}" pos="0 {_v(p["l_d"])} 0"/>',
             '          </body>',
@@ -321,8 +324,8 @@ def track_path(
         accelerations come from :func:`ctjax.trajectories.sample`.
       t_end: duration, s.
       effective_inertia: a fixed ``M̃₀`` (6, 6) or diagonal (6,) for the gains; by
-        default :func:`closed_loop_inertia` (from MuJoCo alone) at every step.  Gains only shape the servo error, they are
-        no input of the recorded efforts.
+        default :func:`closed_loop_inertia` (from MuJoCo alone) at every step.  Gains
+        only shape the servo error, they are no input of the recorded efforts.
       feedforward: optional ``t -> u_ff`` (6,); ``None`` for a pure servo (the result
         then owes nothing to ctjax's dynamics).
       q0: closed start configuration (24,), ctjax order, on the path at t = 0; by
