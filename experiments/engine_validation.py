@@ -176,7 +176,9 @@ def main(argv=None) -> int:
         plot_effort_errors(
             out / f"fig8_{name}.png",
             {"Pinocchio": (r["t"], percent_of_peak(r["ctjax"], r["pin"])),
-             "MuJoCo": (r["t"][ok], percent_of_peak(r["ctjax"], r["mujoco"])[ok])},
+             "MuJoCo": (r["t"][ok], percent_of_peak(r["ctjax"], r["mujoco"])[ok]),
+             "MuJoCo vs ctjax on MuJoCo's inertias":
+                 (r["t"][ok], percent_of_peak(r["ctjax_adj"], r["mujoco"])[ok])},
             f"{name}: |engine - ctjax| in % of each effort's peak (paper's Fig. 8)")
 
     write_table(out / "agreement.csv", {

@@ -234,8 +234,9 @@ def test_mujoco_servo_efforts_along_eq41():
     """Simulated efforts along Eq. 41 (0.2 s) within the measured bound of ctjax's."""
     params = PARAMS["paper"]
     adjusted = mjb.adjusted_params(params)
-    run = mjb.track_path(params, PATHS["eq41"], 0.2, timestep=1e-4, omega=5000.0,
-                         record_every=10)
+    # 41 records (as in the path test above), so ctjax's jitted path is compiled once.
+    run = mjb.track_path(params, PATHS["eq41"], 0.205, timestep=1e-4, omega=5000.0,
+                         record_every=50)
     s = sample("eq41", run.t)
     ref = np.asarray(ctjax.inverse_dynamics_path(adjusted, s.xa, s.xad, s.xadd).efforts)
     settled = run.t >= 0.01  # the servo starts from zero effort: 50 time constants
