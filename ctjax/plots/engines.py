@@ -76,8 +76,13 @@ def plot_convergence(path: str | Path, rows: list[dict]) -> Path:
             if len(rs) < 2:
                 continue
             rs = sorted(rs, key=lambda r: r[key])
-            ax.loglog([r[key] for r in rs], [r["max_pct"] for r in rs], "o-",
-                      label=f"{other} = {val:g}")
+            ys = [r["max_pct"] for r in rs]
+            ax.loglog([r[key] for r in rs], ys, "o-", label=f"{other} = {val:g}")
+            # At least a decade of y range, so that a flat line looks flat.
+            lo, hi = min(ys), max(ys)
+            if hi / lo < 10:
+                mid = (lo * hi) ** 0.5
+                ax.set_ylim(mid / 10**0.5 / 1.5, mid * 10**0.5 * 1.5)
         ax.set_xlabel("servo bandwidth ω (rad/s)" if key == "omega" else "time step (s)")
         ax.set_ylabel("max error, worst effort (% of peak)")
         ax.grid(alpha=0.3, which="both")
