@@ -97,6 +97,10 @@ from ctjax.simulation import (
     state_derivative,
 )
 
+# isort: split
+# engine bridges (issue 3): the package only; its modules import pin / mujoco on use.
+from ctjax import bridges
+
 __all__ = [
     "ACTIVE_NAMES", "BODY_NAMES", "COORD_NAMES", "PASSIVE_NAMES", "METHODS", "PATHS",
     "Params", "ParamsError", "ParamsWarning", "PrecisionError", "KinematicsError",
@@ -127,3 +131,4 @@ __all__ += [  # simulation
     "paper_forward_check", "pd_feedback", "rk4_step", "rollout", "rollout_adaptive",
     "simulate", "state_derivative",
 ]
+__all__ += ["bridges"]  # engine bridges (issue 3)
