@@ -7,6 +7,8 @@ Runs every experiment in turn, each into a sub-folder of ``--output``:
 * ``workspace/``: workspace slices, point cloud, volume convergence (``workspace_map.py``);
 * ``paper_forward/``: Fig. 9-12, inverse then forward dynamics along Eq. 42, open-loop
   error growth and closed-loop tracking (``paper_forward.py``);
+* ``engine_validation/``: Fig. 7-8, ctjax against Pinocchio and MuJoCo along Eq. 41 and
+  Eq. 42 (``engine_validation.py``);
 
 and the others listed in ``EXPERIMENTS`` below as they exist.  ``--quick`` passes
 ``--quick`` to each (coarser sampling, shorter runs).
@@ -27,6 +29,7 @@ EXPERIMENTS: list[tuple[str, str]] = [
     ("paper_inverse_dynamics", "inverse_dynamics"),
     ("workspace_map", "workspace"),
     ("paper_forward", "paper_forward"),
+    ("engine_validation", "engine_validation"),
 ]
 
 
