@@ -69,6 +69,16 @@ from ctjax.virtual_work import (
     generalized_inertial_forces,
     reduced_model_fast,
 )
+# trajectory optimisation (issue 5)
+from ctjax.optimize import (
+    SolverOptions,
+    TrajOptError,
+    TrajOptProblem,
+    TrajOptResult,
+    check_goal,
+    solve,
+    solve_batch,
+)
 
 __all__ = [
     "ACTIVE_NAMES", "BODY_NAMES", "COORD_NAMES", "PASSIVE_NAMES", "METHODS", "PATHS",
@@ -93,3 +103,5 @@ __all__ = [
     # inverse dynamics along motions
     "kinematic_state", "inverse_dynamics", "follow_path", "inverse_dynamics_path",
 ]
+__all__ += ["TrajOptProblem", "SolverOptions", "TrajOptResult", "TrajOptError", "check_goal",
+            "solve", "solve_batch"]

@@ -1,0 +1,205 @@
+"""The CT-3RPRS dynamics in CasADi symbols: an independent model for the IPOPT baseline.
+
+Written separately from the JAX code (the same MODEL.md conventions, not the same
+functions), so that agreeing with ctjax's numbers is a third independent check:
+
+* geometry: body frames of the 14 bodies and the 18 loop constraints ``f(q)`` (Eq. 1–9);
+* Euler–Lagrange (Eq. 22–29): kinetic energy ``T`` from the COM velocities and the
+  angular velocities ``skew(ω) = Ṙ Rᵀ`` (by CasADi's AD), ``M = ∂²T/∂q̇²``,
+  ``C q̇ = (∂²T/∂q̇∂q) q̇ − ∂T/∂q``, ``G = ∂U/∂q``;
+* the reduced model (Eq. 31–36): ``N = [−J_p⁻¹ J_a; I]``, ``Ṅ Ẋa = [−J_p⁻¹ Ȧq̇; 0]``,
+  ``M̃ = NᵀMN``, ``bias = Nᵀ(M ṄẊa + Cq̇ + G)``, ``Ẍa = M̃⁻¹(F̄ − bias)``;
+* forward kinematics by ``casadi.rootfinder`` (Newton) on the 18 passive coordinates,
+  so the state is ``[Xa, Ẋa]`` as in :mod:`ctjax.simulation`, and an RK4 step with
+  efforts linear over the step that mirrors :func:`ctjax.simulation.rk4_step`.
+
+The element-wise expressions are SX; the linear solves and the root finder are MX
+nodes (numeric, differentiable by the implicit-function theorem).  Units: SI.
+"""
+
+from __future__ import annotations
+
+import math
+
+import casadi as ca
+import numpy as np
+
+from ctjax.params import Params
+
+__all__ = ["CasadiModel"]
+
+_GAMMA = (0.0, 2.0 * math.pi / 3.0, -2.0 * math.pi / 3.0)
+
+
+def _rx(a):
+    c, s = ca.cos(a), ca.sin(a)
+    return ca.vertcat(ca.horzcat(1, 0, 0), ca.horzcat(0, c, -s), ca.horzcat(0, s, c))
+
+
+def _ry(a):
+    c, s = ca.cos(a), ca.sin(a)
+    return ca.vertcat(ca.horzcat(c, 0, s), ca.horzcat(0, 1, 0), ca.horzcat(-s, 0, c))
+
+
+def _rz(a):
+    c, s = ca.cos(a), ca.sin(a)
+    return ca.vertcat(ca.horzcat(c, -s, 0), ca.horzcat(s, c, 0), ca.horzcat(0, 0, 1))
+
+
+def _H(R, p):
+    return ca.vertcat(ca.horzcat(R, p), ca.DM([[0, 0, 0, 1]]))
+
+
+def _T(p):
+    return _H(ca.DM.eye(3), ca.vertcat(*p))
+
+
+def _R4(R):
+    return _H(R, ca.DM.zeros(3, 1))
+
+
+def _dh(theta, d, a, alpha):
+    return _R4(_rz(theta)) @ _T([0, 0, d]) @ _T([a, 0, 0]) @ _R4(_rx(alpha))
+
+
+def _pose(x):
+    return _H(_rz(x[5]) @ _ry(x[4]) @ _rx(x[3]), x[0:3])
+
+
+def _vee(S):
+    W = 0.5 * (S - S.T)
+    return ca.vertcat(W[2, 1], W[0, 2], W[1, 0])
+
+
+class CasadiModel:
+    """CasADi functions of the robot with parameters ``params`` baked in as numbers.
+
+    Functions (``casadi.Function``; column vectors):
+
+    * ``f(q) -> (18,)`` loop constraints; ``A(q) -> (18, 24)``;
+    * ``lagrange(q, qd) -> (M (24, 24), Cqd (24,), G (24,), Adot_qd (18,))``;
+    * ``reduced(q, xad) -> (M_tilde (6, 6), bias (6,), G_tilde (6,))`` at a closed ``q``;
+    * ``fk(xp_guess (18,), xa (6,)) -> xp (18,)`` (Newton, rootfinder);
+    * ``xdot(x (12,), u (6,), xp_guess (18,)) -> (xdot (12,), xp (18,))``;
+    * ``rk4(x, xp_guess, u0, u1, dt) -> (x_next, xp_next)``.
+    """
+
+    def __init__(self, params: Params, *, fk_tol: float = 1e-13):
+        P = {k: float(np.asarray(getattr(params, k))) for k in (
+            "r_Q", "r_o", "l_u", "l_d", "h_r", "h_s", "r_p", "d_CQ", "d_CRA", "d_CLu",
+            "d_CLd", "m_Q", "m_BA", "m_RA", "m_SA", "m_u", "m_d", "g")}
+        I = {k: np.asarray(getattr(params, k), dtype=float) for k in (
+            "I_Q", "I_BA", "I_RA", "I_SA", "I_Lu", "I_Ld")}
+        self.P = P
+        q = ca.SX.sym("q", 24)
+        qd = ca.SX.sym("qd", 24)
+        Rs, coms, masses, inertias, f = self._bodies(P, I, q)
+        self.f = ca.Function("f", [q], [f], ["q"], ["f"])
+        A = ca.jacobian(f, q)
+        self.A = ca.Function("A", [q], [A], ["q"], ["A"])
+        # Kinetic and potential energies (Eq. 22–25)
+        Tk = 0
+        U = 0
+        for R, com, m, Ib in zip(Rs, coms, masses, inertias, strict=True):
+            v = ca.jtimes(com, q, qd)
+            Rdot = ca.reshape(ca.jtimes(ca.reshape(R, 9, 1), q, qd), 3, 3)
+            w = _vee(Rdot @ R.T)
+            Iw = R @ ca.DM(Ib) @ R.T
+            Tk = Tk + 0.5 * m * ca.dot(v, v) + 0.5 * ca.dot(w, Iw @ w)
+            U = U + m * P["g"] * com[1]
+        M = ca.hessian(Tk, qd)[0]
+        dT_dqd = ca.gradient(Tk, qd)
+        Cqd = ca.jtimes(dT_dqd, q, qd) - ca.gradient(Tk, q)
+        G = ca.gradient(U, q)
+        Adq = ca.jtimes(ca.jtimes(f, q, qd), q, qd)
+        self.lagrange = ca.Function("lagrange", [q, qd], [M, Cqd, G, Adq],
+                                    ["q", "qd"], ["M", "Cqd", "G", "Adot_qd"])
+        self.energies = ca.Function("energies", [q, qd], [Tk, U], ["q", "qd"], ["T", "U"])
+        # Reduced model (MX: numeric linear solves)
+        qm = ca.MX.sym("q", 24)
+        xad = ca.MX.sym("xad", 6)
+        Am = self.A(qm)
+        Jp, Ja = Am[:, :18], Am[:, 18:]
+        N = ca.vertcat(-ca.solve(Jp, Ja), ca.MX.eye(6))
+        qdm = N @ xad
+        Mm, Cm, Gm, Adm = self.lagrange(qm, qdm)
+        Nd_xad = ca.vertcat(-ca.solve(Jp, Adm), ca.MX.zeros(6, 1))
+        Mt = N.T @ Mm @ N
+        Gt = N.T @ Gm
+        bias = N.T @ (Mm @ Nd_xad + Cm) + Gt
+        self.reduced = ca.Function("reduced", [qm, xad], [Mt, bias, Gt],
+                                   ["q", "xad"], ["M_tilde", "bias", "G_tilde"])
+        # Forward kinematics: Newton on f([xp; xa]) = 0 for the 18 passives
+        xp = ca.MX.sym("xp", 18)
+        xa = ca.MX.sym("xa", 6)
+        res = ca.Function("fk_res", [xp, xa], [self.f(ca.vertcat(xp, xa))])
+        self.fk = ca.rootfinder("fk", "newton", res,
+                                {"abstol": fk_tol, "max_iter": 30, "error_on_fail": False})
+        # State derivative and one RK4 step
+        x = ca.MX.sym("x", 12)
+        u = ca.MX.sym("u", 6)
+        guess = ca.MX.sym("xp_guess", 18)
+        xp_s = self.fk(guess, x[:6])
+        Mt_s, bias_s, _ = self.reduced(ca.vertcat(xp_s, x[:6]), x[6:])
+        xdd = ca.solve(Mt_s, u - bias_s)
+        self.xdot = ca.Function("xdot", [x, u, guess], [ca.vertcat(x[6:], xdd), xp_s],
+                                ["x", "u", "xp_guess"], ["xdot", "xp"])
+        u0 = ca.MX.sym("u0", 6)
+        u1 = ca.MX.sym("u1", 6)
+        dt = ca.MX.sym("dt")
+        um = 0.5 * (u0 + u1)
+        k1, p1 = self.xdot(x, u0, guess)
+        k2, p2 = self.xdot(x + 0.5 * dt * k1, um, p1)
+        k3, p3 = self.xdot(x + 0.5 * dt * k2, um, p2)
+        k4, p4 = self.xdot(x + dt * k3, u1, p3)
+        xn = x + dt / 6.0 * (k1 + 2 * k2 + 2 * k3 + k4)
+        self.rk4 = ca.Function("rk4", [x, guess, u0, u1, dt], [xn, p4],
+                               ["x", "xp_guess", "u0", "u1", "dt"], ["x_next", "xp_next"])
+
+    @staticmethod
+    def _bodies(P, I, q):
+        """Rotations, COMs, masses, inertias of the 14 bodies (MODEL.md order) and f(q)."""
+        H_Q, H_P = _pose(q[0:6]), _pose(q[6:12])
+        au, ad, beta, b = q[12:15], q[15:18], q[18:21], q[21:24]
+        Rs = [H_Q[:3, :3], H_P[:3, :3]]
+        coms = [H_Q[:3, :3] @ ca.DM([0, -P["d_CQ"], 0]) + H_Q[:3, 3], H_P[:3, 3]]
+        RA, SA, Lu, Ld, fd, fu = [], [], [], [], [], []
+        for i, gm in enumerate(_GAMMA):
+            H_leg = H_P @ _R4(ca.DM(_ry(gm)))
+            H_RA = H_leg @ _T([0, 0, P["r_p"]]) @ _R4(_rz(beta[i]))
+            H_SA = H_leg @ _T([0, 0, b[i]]) @ _R4(_rz(beta[i]))
+            H_Lu = H_leg @ _dh(beta[i] - math.pi / 2, b[i], -P["h_r"], -math.pi / 2) @ _R4(
+                _rz(au[i]))
+            H_Ld = H_leg @ _dh(beta[i] + math.pi / 2, b[i], -P["h_r"], -math.pi / 2) @ _R4(
+                _rz(ad[i]))
+            RA.append((H_RA[:3, :3], H_RA[:3, :3] @ ca.DM([0, 0, P["d_CRA"]]) + H_RA[:3, 3]))
+            SA.append((H_SA[:3, :3], H_SA[:3, 3]))
+            Lu.append((H_Lu[:3, :3], H_Lu[:3, :3] @ ca.DM([0, P["d_CLu"], 0]) + H_Lu[:3, 3]))
+            Ld.append((H_Ld[:3, :3], H_Ld[:3, :3] @ ca.DM([0, P["d_CLd"], 0]) + H_Ld[:3, 3]))
+            Ry = ca.DM(_ry(gm))
+            A_i = Ry @ ca.DM([0, P["h_s"], P["r_o"]])
+            C_i = H_Q[:3, :3] @ (Ry @ ca.DM([0, -P["h_s"], P["r_Q"]])) + H_Q[:3, 3]
+            fd.append(H_Ld[:3, 3] + P["l_d"] * H_Ld[:3, 1] - A_i)
+            fu.append(H_Lu[:3, 3] + P["l_u"] * H_Lu[:3, 1] - C_i)
+        for group in (RA, SA, Lu, Ld):
+            Rs += [r for r, _ in group]
+            coms += [c for _, c in group]
+        masses = [P["m_Q"], P["m_BA"]] + [P["m_RA"]] * 3 + [P["m_SA"]] * 3 + [P["m_u"]] * 3 + [
+            P["m_d"]] * 3
+        inertias = [I["I_Q"], I["I_BA"]] + [I["I_RA"]] * 3 + [I["I_SA"]] * 3 + [
+            I["I_Lu"]] * 3 + [I["I_Ld"]] * 3
+        return Rs, coms, masses, inertias, ca.vertcat(*fd, *fu)
+
+    def segment(self, m: int, dt: float) -> ca.Function:
+        """Φ(x0 (12,), xp0 (18,), u0 (6,), u1 (6,)) -> (x_end, xp_end): ``m`` RK4 steps of
+        ``dt`` s with efforts linear from ``u0`` to ``u1`` over the ``m`` steps."""
+        x0 = ca.MX.sym("x0", 12)
+        xp0 = ca.MX.sym("xp0", 18)
+        u0 = ca.MX.sym("u0", 6)
+        u1 = ca.MX.sym("u1", 6)
+        x, xp = x0, xp0
+        for j in range(m):
+            a, b = j / m, (j + 1) / m
+            x, xp = self.rk4(x, xp, u0 + a * (u1 - u0), u0 + b * (u1 - u0), dt)
+        return ca.Function("segment", [x0, xp0, u0, u1], [x, xp],
+                           ["x0", "xp0", "u0", "u1"], ["x_end", "xp_end"])

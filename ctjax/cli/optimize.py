@@ -1,0 +1,173 @@
+"""Minimum-effort motion to a goal pose of the platform Q (issue 5).
+
+Starts at rest at the MODEL.md home pose (b = --b-start m, beta = 0) and reaches, at
+--T s and at rest, the pose of Q shifted by --goal DX DY DZ (m, world axes, y up) from
+home with Euler angles --angles PSI THETA PHI (rad), minimising the integral of
+T1^2 + T2^2 + T3^2 + 0.01 (F1^2 + F2^2 + F3^2) (N m, N) with efforts piecewise linear on
+--intervals intervals, the limits b_min <= b_i <= b_max, |beta_i| <= beta_max (from
+--params) at every node, and the dynamics integrated by RK4 with step --dt s.
+
+--method jax: ctjax's augmented-Lagrangian / Levenberg-Marquardt solver on a
+multiple-shooting transcription, jit-compiled; --method ipopt: the same discretised
+problem with CasADi's Opti stack and IPOPT.
+
+Writes to --output DIR: efforts.csv (t, T1..3, F1..3 at the nodes), motion.csv (every
+RK4 step: t, beta1..3, b1..3, their rates, the 18 passive coordinates), nodes.csv,
+history.csv (per iteration: cost, violation, ...), efforts.png, motion.png,
+convergence.png and summary.json (cost, max_violation, iterations, compile_s, solve_s,
+method, converged, the goal, the final pose error of a fine re-simulation).  A goal
+outside the workspace is an error (exit 2, nothing written); limits that cannot be met
+end with exit 2 and a message, with the best point found saved.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from pathlib import Path
+
+import jax
+import numpy as np
+
+from ctjax.cli._common import add_params_option, load_params
+from ctjax.geometry import ACTIVE_NAMES, PASSIVE_NAMES
+from ctjax.io import atomic_path, write_table
+from ctjax.optimize import (
+    SolverOptions,
+    TrajOptError,
+    TrajOptProblem,
+    check_goal,
+    goal_pose,
+    limit_violations,
+    segment_trajectory,
+    verify,
+)
+
+COMMAND = "optimize"
+HELP = "minimum-effort efforts to reach a goal pose of Q at rest (ctjax solver or IPOPT)"
+
+EFFORT_NAMES = ("T1", "T2", "T3", "F1", "F2", "F3")
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    d = TrajOptProblem()
+    p.add_argument("--goal", nargs=3, type=float, metavar=("DX", "DY", "DZ"),
+                   default=list(d.goal_shift), help="shift of Q from home, m (default "
+                   f"{' '.join(map(str, d.goal_shift))})")
+    p.add_argument("--angles", nargs=3, type=float, metavar=("PSI", "THETA", "PHI"),
+                   default=list(d.goal_angles), help="Euler angles of Q at the goal, rad "
+                   f"(default {' '.join(map(str, d.goal_angles))})")
+    p.add_argument("--T", type=float, default=d.T, help=f"horizon, s (default {d.T})")
+    p.add_argument("--intervals", type=int, default=d.n_intervals,
+                   help=f"control intervals = shooting segments (default {d.n_intervals})")
+    p.add_argument("--dt", type=float, default=d.dt, help=f"RK4 step, s (default {d.dt})")
+    p.add_argument("--b-start", type=float, default=d.b_start,
+                   help=f"b_i of the home start pose, m (default {d.b_start})")
+    p.add_argument("--method", choices=("jax", "ipopt"), default="jax",
+                   help="ctjax's own solver (default) or CasADi + IPOPT")
+    p.add_argument("--max-iter", type=int, default=None, help="iteration limit")
+    p.add_argument("--quiet", action="store_true", help="no per-iteration progress")
+    add_params_option(p)
+    p.add_argument("--output", required=True, type=Path, metavar="DIR",
+                   help="output folder (created)")
+
+
+def _solve_jax(params, problem, xa_goal, args):
+    from ctjax.optimize import _initial_guess_jit, _solve_jit
+
+    opts = SolverOptions(progress=not args.quiet,
+                         **({} if args.max_iter is None else {"max_iter": args.max_iter}))
+    t0 = time.perf_counter()
+    init = _initial_guess_jit(params, problem, xa_goal)
+    comp = _solve_jit.lower(params, problem, opts, xa_goal, init).compile()
+    compile_s = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    res = jax.block_until_ready(comp(params, xa_goal, init))
+    solve_s = time.perf_counter() - t0
+    it = int(res.iterations)
+    h = res.history
+    hist = {k: np.asarray(getattr(h, k))[:it] for k in h._fields}
+    return dict(efforts=np.asarray(res.efforts), nodes=np.asarray(res.nodes),
+                cost=float(res.cost), violation=float(res.violation), iterations=it,
+                compile_s=compile_s, solve_s=solve_s, converged=bool(res.converged),
+                history=hist)
+
+
+def _solve_ipopt(params, problem, xa_goal, args):
+    from ctjax.ipopt_baseline import IpoptBaseline
+
+    kw = {} if args.max_iter is None else {"max_iter": args.max_iter}
+    base = IpoptBaseline(params, problem, print_level=0 if args.quiet else 5, **kw)
+    r = base.solve(np.asarray(xa_goal))
+    hist = {k: np.asarray(v) for k, v in r.history.items()}
+    return dict(efforts=r.efforts, nodes=r.nodes, cost=r.cost, violation=r.violation,
+                iterations=r.iterations, compile_s=r.build_s, solve_s=r.solve_s,
+                converged=bool(r.success and r.violation <= 1e-6), history=hist,
+                status=r.status)
+
+
+def run(args: argparse.Namespace) -> int:
+    from ctjax.plots.optimisation import plot_convergence, plot_efforts, plot_motion
+
+    params = load_params(args.params)
+    problem = TrajOptProblem(T=args.T, n_intervals=args.intervals, dt=args.dt,
+                             b_start=args.b_start, goal_shift=tuple(args.goal),
+                             goal_angles=tuple(args.angles))
+    pose = goal_pose(params, problem)
+    try:
+        xa_goal = check_goal(params, problem)
+        limit_msg = None
+    except TrajOptError as exc:
+        if "outside the workspace" in str(exc):
+            raise
+        # the goal exists but breaks a limit: solve anyway and save the best point
+        limit_msg = str(exc)
+        from ctjax.optimize import goal_actuators
+        xa_goal = goal_actuators(params, pose, problem.b_start)[0]
+    out = args.output
+    out.mkdir(parents=True, exist_ok=True)
+    solver = _solve_jax if args.method == "jax" else _solve_ipopt
+    r = solver(params, problem, xa_goal, args)
+    U, nodes = r["efforts"], r["nodes"]
+    t_nodes = np.linspace(0.0, problem.T, problem.n_intervals + 1)
+    write_table(out / "efforts.csv", {"t": t_nodes, **{n: U[:, i] for i, n in
+                                                          enumerate(EFFORT_NAMES)}})
+    write_table(out / "nodes.csv", {"t": t_nodes, **{n: nodes[:, i] for i, n in enumerate(
+        (*ACTIVE_NAMES, *("d" + a for a in ACTIVE_NAMES)))}})
+    t, X, q = segment_trajectory(params, problem, U, nodes)
+    cols = {"t": t}
+    cols.update({n: X[:, i] for i, n in enumerate((*ACTIVE_NAMES,
+                                                   *("d" + a for a in ACTIVE_NAMES)))})
+    cols.update({n: q[:, i] for i, n in enumerate(PASSIVE_NAMES)})
+    write_table(out / "motion.csv", cols)
+    hist = r["history"]
+    write_table(out / "history.csv", {"iteration": np.arange(len(hist["cost"])), **hist})
+    plot_efforts(out / "efforts.png", t_nodes, U, label=args.method)
+    plot_motion(out / "motion.png", t, q)
+    plot_convergence(out / "convergence.png", {args.method: hist})
+    check = verify(params, problem, U, np.asarray(xa_goal), pose)
+    feasible = r["violation"] <= 1e-6 and not limit_msg
+    summary = {
+        "method": args.method, "cost": r["cost"], "max_violation": r["violation"],
+        "iterations": r["iterations"], "compile_s": r["compile_s"], "solve_s": r["solve_s"],
+        "converged": bool(r["converged"]), "feasible": bool(feasible),
+        "goal_pose_Q": np.asarray(pose).tolist(), "goal_actuators": np.asarray(xa_goal).tolist(),
+        "problem": {"T": problem.T, "n_intervals": problem.n_intervals, "dt": problem.dt,
+                    "b_start": problem.b_start},
+        "verification": check,
+    }
+    if "status" in r:
+        summary["ipopt_status"] = r["status"]
+    with atomic_path(out / "summary.json") as tmp:
+        tmp.write_text(json.dumps(summary, indent=2))
+    print(f"{args.method}: cost {r['cost']:.6g}, max violation {r['violation']:.2e}, "
+          f"{r['iterations']} iterations, compile {r['compile_s']:.1f} s, solve "
+          f"{r['solve_s']:.2f} s; wrote {out}")
+    if not feasible:
+        why = limit_msg or ("no feasible motion found (max violation "
+                            f"{r['violation']:.2e} > 1e-6)")
+        bad = limit_violations(params, problem, np.asarray(xa_goal))
+        raise TrajOptError(f"infeasible goal: {why}" + (f" [{'; '.join(bad)}]" if bad and
+                           not limit_msg else "") + f"; best point found saved in {out}")
+    return 0

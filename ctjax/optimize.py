@@ -1,0 +1,697 @@
+"""Minimum-effort trajectory optimisation through the differentiable simulator.
+
+The problem (:class:`TrajOptProblem`, defaults = the benchmark of issue 5): start at rest
+at the MODEL.md home pose (``b = 0.35`` m, ``beta = 0``), reach at ``T`` and at rest the
+platform pose ``Q`` shifted by ``goal_shift`` (m) from home with Euler angles
+``goal_angles`` (rad, ``[psiQ, thetaQ, phiQ]``), minimising::
+
+    E = ∫₀ᵀ (T1² + T2² + T3² + 0.01 (F1² + F2² + F3²)) dt       (N² m² s, N² s)
+
+with the efforts ``u = [T1, T2, T3, F1, F2, F3]`` piecewise linear on ``n_intervals``
+equal intervals (``u`` at the ``n_intervals + 1`` nodes are the controls), the limits
+``b_min ≤ b_i ≤ b_max`` and ``|beta_i| ≤ beta_max`` at every node, and the dynamics the
+reduced model (Eq. 36) integrated by RK4 (:func:`ctjax.simulation.rk4_step`, step ``dt``).
+The piecewise-linear square is integrated exactly: ``h/3 (a² + ab + b²)`` per interval.
+
+**Transcription: direct multiple shooting.**  One shooting segment per control
+interval; the states at the interior nodes ``x_1 … x_{N-1}`` (12 each) are decision
+variables beside the controls, ``x_0`` (start) and ``x_N = [Xa_goal, 0]`` (goal at rest)
+are fixed, and the continuity residuals ``c_k = Φ(x_k, u_k, u_{k+1}) − x_{k+1}`` are
+equality constraints.  Why: the open-loop robot falls under gravity (an unstable
+equilibrium-free system), so the sensitivity of the final state to early efforts grows
+exponentially with the horizon; single shooting over 1 s multiplies those growth factors
+into one ill-conditioned map.  With multiple shooting each ``Φ`` covers only
+``T / n_intervals`` (20 ms by default), its Jacobian stays of order one, and the
+segments are independent given their start states, so they are rolled out in parallel
+(``vmap`` over segments, a short ``scan`` inside each) instead of one long sequential
+scan.
+
+**Optimiser: augmented Lagrangian with Levenberg–Marquardt (Gauss–Newton) inner steps.**
+The merit ``φ = E + λᵀc + ρ/2 |c|² + 1/(2ρ) Σ (max(0, μ + ρg)² − μ²)`` (``g ≤ 0`` the
+limits, linear in the node states) has the exact gradient ``2Hu + Cᵀ(λ + ρc) +
+Gᵀ max(0, μ + ρg)`` and the Gauss–Newton Hessian ``2H + ρCᵀC + ρG_AᵀG_A`` (``H`` the
+exact quadratic form of ``E``, ``C = ∂c/∂z`` assembled from the 12×24 segment Jacobians
+by forward-mode autodiff through the rollout).  Each iteration takes one damped step
+(accepted when the merit drops), and when the merit's gradient is small the
+multipliers are updated (``λ += ρc``, ``μ = max(0, μ + ρg)``) and ``ρ`` grows when the
+violation did not shrink enough.  Everything is one ``jax.jit``-compiled
+``lax.while_loop`` with a fixed-size history, so it ``vmap``s over a batch of goals.
+
+Units: SI throughout (rad, m, s, N·m, N).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from ctjax._config import ensure_x64
+from ctjax.geometry import home_configuration
+from ctjax.inverse_dynamics import inverse_dynamics
+from ctjax.kinematics import ACCEPT_TOL, forward_kinematics, inverse_kinematics
+from ctjax.params import Params
+from ctjax.simulation import rk4_step
+
+__all__ = [
+    "TrajOptProblem", "SolverOptions", "TrajOptResult", "History", "TrajOptError",
+    "EFFORT_WEIGHTS", "goal_pose", "goal_actuators", "start_state", "effort_hessian",
+    "effort_cost", "initial_guess", "segment_rollout", "continuity", "rollout",
+    "solve", "solve_batch", "merit", "check_goal", "limit_violations",
+    "segment_trajectory", "verify",
+]
+
+EFFORT_WEIGHTS = (1.0, 1.0, 1.0, 0.01, 0.01, 0.01)  # T1..3 (N m)^2, F1..3 N^2
+
+
+class TrajOptError(ValueError):
+    """A goal that cannot be reached (outside the workspace, or outside the limits)."""
+
+
+@dataclasses.dataclass(frozen=True)
+class TrajOptProblem:
+    """The minimum-effort problem (issue 5 defaults).  Frozen and hashable: a static
+    argument of the jitted solver.
+
+    Attributes:
+      T: horizon, s.
+      n_intervals: control intervals (efforts piecewise linear, ``n_intervals + 1``
+        nodes); also the number of shooting segments.
+      dt: RK4 step, s; ``T / n_intervals / dt`` must be a whole number.
+      b_start: all three ``b_i`` at the start (home pose, ``beta = 0``), m.
+      goal_shift: ``Q`` position at the goal minus its home position, m, world axes.
+      goal_angles: ``[psiQ, thetaQ, phiQ]`` at the goal, rad.
+      weights: cost weights of ``[T1, T2, T3, F1, F2, F3]``.
+      b_min, b_max, beta_max: limits (m, m, rad); ``None`` takes them from ``Params``.
+    """
+
+    T: float = 1.0
+    n_intervals: int = 50
+    dt: float = 1e-3
+    b_start: float = 0.35
+    goal_shift: tuple[float, float, float] = (0.03, 0.02, -0.02)
+    goal_angles: tuple[float, float, float] = (0.0, 0.30, 0.0)
+    weights: tuple[float, ...] = EFFORT_WEIGHTS
+    b_min: float | None = None
+    b_max: float | None = None
+    beta_max: float | None = None
+
+    def __post_init__(self):
+        if not self.T > 0:
+            raise ValueError(f"TrajOptProblem.T must be > 0 s, got {self.T}")
+        if int(self.n_intervals) != self.n_intervals or self.n_intervals < 1:
+            raise ValueError(f"TrajOptProblem.n_intervals must be a positive integer, "
+                             f"got {self.n_intervals}")
+        m = self.T / self.n_intervals / self.dt
+        if not self.dt > 0 or abs(m - round(m)) > 1e-9 * max(1.0, m) or round(m) < 1:
+            raise ValueError(
+                f"TrajOptProblem: T / n_intervals / dt = {self.T} / {self.n_intervals} / "
+                f"{self.dt} = {m:g} must be a whole number of RK4 steps per interval")
+        if len(self.goal_shift) != 3 or len(self.goal_angles) != 3 or len(self.weights) != 6:
+            raise ValueError("TrajOptProblem: goal_shift and goal_angles need 3 values, "
+                             "weights 6")
+
+    @property
+    def steps_per_interval(self) -> int:
+        return int(round(self.T / self.n_intervals / self.dt))
+
+    @property
+    def h(self) -> float:
+        """Length of one control interval, s."""
+        return self.T / self.n_intervals
+
+    def limits(self, params: Params) -> tuple:
+        """``(b_min, b_max, beta_max)`` (m, m, rad), the problem's or else the params'."""
+        pick = lambda v, d: d if v is None else jnp.asarray(v, dtype=jnp.float64)
+        return (pick(self.b_min, params.b_min), pick(self.b_max, params.b_max),
+                pick(self.beta_max, params.beta_max))
+
+
+@dataclasses.dataclass(frozen=True)
+class SolverOptions:
+    """Options of the augmented-Lagrangian / Levenberg–Marquardt solver.
+
+    ``tol_violation``: max-norm of the continuity residuals and limit violations at the
+    solution (state units: rad, m, rad/s, m/s); ``tol_stationarity``: max-norm of the
+    Lagrangian's gradient relative to ``1 + |∇E|``; ``max_iter``: LM steps (history
+    length); ``rho0``: first penalty relative to the cost Hessian's scale.
+    """
+
+    max_iter: int = 60
+    tol_violation: float = 1e-9
+    tol_stationarity: float = 1e-8
+    tol_step: float = 1e-9
+    rho0: float = 1e6
+    damping0: float = 1e-10
+    progress: bool = False  # print one line per iteration (jax.debug.print)
+
+
+class History(NamedTuple):
+    """Per-iteration record, each (max_iter,) (NaN after the last iteration): effort cost,
+    max constraint violation, Lagrangian gradient max-norm (relative), accepted step
+    max-norm, step length tried, ℓ1 merit."""
+
+    cost: jax.Array
+    violation: jax.Array
+    grad_norm: jax.Array
+    step: jax.Array
+    alpha: jax.Array
+    merit: jax.Array
+
+
+class TrajOptResult(NamedTuple):
+    """Solution of :func:`solve` (add a leading batch axis for :func:`solve_batch`).
+
+    ``efforts`` (N+1, 6) node efforts ``[T1..3, F1..3]``; ``nodes`` (N+1, 12) the node
+    states ``[Xa, Ẋa]`` (``nodes[0]`` the start, ``nodes[-1]`` the goal at rest);
+    ``cost`` (); ``violation`` () the max-norm of the constraint residuals;
+    ``continuity`` (N, 12); ``iterations`` () LM steps taken; ``converged`` () the
+    tolerances were met; ``kinematics_ok`` () every forward-kinematics solve converged;
+    ``multipliers`` (N, 12) of the continuity constraints; ``history``.
+    """
+
+    efforts: jax.Array
+    nodes: jax.Array
+    cost: jax.Array
+    violation: jax.Array
+    continuity: jax.Array
+    iterations: jax.Array
+    converged: jax.Array
+    kinematics_ok: jax.Array
+    multipliers: jax.Array
+    history: History
+
+
+# ------------------------------------------------------------------- the problem
+def goal_pose(params: Params, problem: TrajOptProblem) -> jax.Array:
+    """Goal pose of ``Q`` ``[x, y, z, psi, theta, phi]`` (6,): home (at ``b_start``) + shift."""
+    home = home_configuration(params, problem.b_start, check=False)[:6]
+    return jnp.concatenate([home[:3] + jnp.asarray(problem.goal_shift),
+                            jnp.asarray(problem.goal_angles, dtype=jnp.float64)])
+
+
+def start_state(params: Params, problem: TrajOptProblem) -> jax.Array:
+    """Start state ``[Xa, Ẋa]`` (12,): ``beta = 0``, ``b = b_start``, at rest."""
+    return jnp.concatenate([jnp.zeros(3), jnp.full(3, problem.b_start), jnp.zeros(6)])
+
+
+def goal_actuators(params: Params, pose_Q: jax.Array, b_guess: float = 0.35):
+    """Actuators ``Xa`` (6,) at the goal pose by inverse kinematics, and the
+    :class:`~ctjax.kinematics.KinematicsSolution` (check ``converged``)."""
+    guess = home_configuration(params, b_guess, check=False)[6:]
+    sol = inverse_kinematics(params, pose_Q, guess)
+    return sol.xa, sol
+
+
+def check_goal(params: Params, problem: TrajOptProblem, pose_Q=None) -> jax.Array:
+    """The goal's actuators ``Xa`` (6,), or :class:`TrajOptError` saying why not.
+
+    Raises when inverse kinematics finds no assembly (outside the workspace) or the
+    goal's actuators break a limit (the limits cannot be met at the goal).
+    """
+    ensure_x64()
+    pose = goal_pose(params, problem) if pose_Q is None else jnp.asarray(pose_Q, jnp.float64)
+    xa, sol = _goal_actuators_jit(params, pose, problem.b_start)
+    pose_np = np.round(np.asarray(pose), 6).tolist()
+    if not bool(sol.converged):
+        raise TrajOptError(
+            f"goal pose of Q {pose_np} (m, rad) is outside the workspace: inverse "
+            f"kinematics finds no assembly (loop-closure residual {float(sol.residual):.3e} m "
+            f"> {ACCEPT_TOL:g} m)")
+    bad = limit_violations(params, problem, np.asarray(xa))
+    if bad:
+        raise TrajOptError(f"goal pose of Q {pose_np} (m, rad) needs actuators outside the "
+                           "limits: " + "; ".join(bad))
+    return xa
+
+
+_goal_actuators_jit = jax.jit(goal_actuators, static_argnums=2)
+
+
+def limit_violations(params: Params, problem: TrajOptProblem, xa) -> list[str]:
+    """Human-readable list of the limits that actuator values ``xa`` (6,) break."""
+    b_min, b_max, beta_max = (float(v) for v in problem.limits(params))
+    names = ["beta1", "beta2", "beta3", "b1", "b2", "b3"]
+    out = []
+    for i in range(3):
+        if abs(xa[i]) > beta_max:
+            out.append(f"|{names[i]}| = {abs(xa[i]):.4f} rad > beta_max = {beta_max} rad")
+        if not b_min <= xa[3 + i] <= b_max:
+            out.append(f"{names[3 + i]} = {xa[3 + i]:.4f} m outside [{b_min}, {b_max}] m")
+    return out
+
+
+def effort_hessian(problem: TrajOptProblem) -> np.ndarray:
+    """``H`` ((N+1)·6, (N+1)·6) with ``E = uᵀ H u`` for node efforts ``u`` flattened
+    node-major: the exact integral of the weighted piecewise-linear square."""
+    n, h = problem.n_intervals, problem.h
+    P = np.zeros((n + 1, n + 1))  # ∫ of (linear interpolant)^2 = h/3 (a² + ab + b²)
+    for k in range(n):
+        P[k, k] += h / 3
+        P[k + 1, k + 1] += h / 3
+        P[k, k + 1] += h / 6
+        P[k + 1, k] += h / 6
+    return np.kron(P, np.diag(problem.weights))
+
+
+def effort_cost(problem: TrajOptProblem, efforts: jax.Array) -> jax.Array:
+    """``E`` () from node efforts (N+1, 6) (exact integral, N² m² s)."""
+    u0, u1 = efforts[:-1], efforts[1:]
+    w = jnp.asarray(problem.weights)
+    return problem.h / 3 * jnp.sum(w * (u0 * u0 + u0 * u1 + u1 * u1))
+
+
+# ------------------------------------------------------------------- dynamics
+def segment_rollout(params: Params, problem: TrajOptProblem, x0, xp0, u0, u1):
+    """Φ: integrate one control interval from ``x0`` (12,) with efforts linear from ``u0``
+    to ``u1`` (6,): ``steps_per_interval`` RK4 steps.  ``xp0`` (18,) warm-starts forward
+    kinematics (it does not change the result).  Returns ``(x_end, xp_end, ok)``."""
+    m = problem.steps_per_interval
+    dt = problem.dt
+
+    def step(carry, j):
+        x, xp, ok = carry
+        a, b = j / m, (j + 1) / m
+        x, xp, ok1 = rk4_step(params, x, xp, u0 + a * (u1 - u0), u0 + b * (u1 - u0), dt)
+        return (x, xp, ok & ok1), None
+
+    (x, xp, ok), _ = jax.lax.scan(step, (x0, xp0, jnp.array(True)), jnp.arange(m))
+    return x, xp, ok
+
+
+def _node_states(problem, x_start, x_goal, X_inner):
+    return jnp.concatenate([x_start[None], X_inner, x_goal[None]], axis=0)
+
+
+def continuity(params, problem, x_start, x_goal, efforts, X_inner, XP):
+    """Continuity residuals ``c`` (N, 12), the segments' end passives (N, 18) and ok ()."""
+    X = _node_states(problem, x_start, x_goal, X_inner)
+    xe, xpe, ok = jax.vmap(lambda x, xp, a, b: segment_rollout(params, problem, x, xp, a, b))(
+        X[:-1], XP, efforts[:-1], efforts[1:])
+    return xe - X[1:], xpe, jnp.all(ok)
+
+
+def _segment_jacobian(params, problem, x, xp, a, b):
+    """Φ and ``∂Φ/∂(x, u_k, u_{k+1})`` (12, 24) by forward-mode autodiff."""
+    def f(v):
+        xe, xpe, ok = segment_rollout(params, problem, v[:12], xp, v[12:18], v[18:])
+        return xe, (xe, xpe, ok)
+
+    Jac, (xe, xpe, ok) = jax.jacfwd(f, has_aux=True)(jnp.concatenate([x, a, b]))
+    return xe, xpe, ok, Jac
+
+
+def rollout(params: Params, problem: TrajOptProblem, x_start, efforts, xp_start=None):
+    """Single-shooting simulation of the whole horizon, every RK4 step.
+
+    Returns ``(X (N·m + 1, 12), XP (N·m + 1, 18), ok ())``: states and passive
+    coordinates at ``t = 0, dt, …, T``.
+    """
+    if xp_start is None:
+        xp_start = forward_kinematics(params, x_start[:6]).xp
+
+    def seg(carry, uu):
+        x, xp, ok = carry
+        m = problem.steps_per_interval
+
+        def step(c, j):
+            x, xp, ok = c
+            a, b = j / m, (j + 1) / m
+            u0, u1 = uu[0] + a * (uu[1] - uu[0]), uu[0] + b * (uu[1] - uu[0])
+            x, xp, ok1 = rk4_step(params, x, xp, u0, u1, problem.dt)
+            return (x, xp, ok & ok1), (x, xp)
+
+        (x, xp, ok), (xs, xps) = jax.lax.scan(step, (x, xp, ok), jnp.arange(m))
+        return (x, xp, ok), (xs, xps)
+
+    pairs = jnp.stack([efforts[:-1], efforts[1:]], axis=1)
+    (_, _, ok), (xs, xps) = jax.lax.scan(seg, (x_start, xp_start, jnp.array(True)), pairs)
+    X = jnp.concatenate([x_start[None], xs.reshape(-1, 12)])
+    XP = jnp.concatenate([xp_start[None], xps.reshape(-1, 18)])
+    return X, XP, ok
+
+
+# ------------------------------------------------------------------- initial guess
+def _quintic(tau):
+    s = tau ** 3 * (10 - 15 * tau + 6 * tau ** 2)
+    ds = 30 * tau ** 2 * (1 - tau) ** 2
+    dds = 60 * tau * (1 - tau) * (1 - 2 * tau)
+    return s, ds, dds
+
+
+def initial_guess(params: Params, problem: TrajOptProblem, xa_goal: jax.Array):
+    """Rest-to-rest quintic in actuator space and its inverse-dynamics efforts at the nodes.
+
+    Returns ``(efforts (N+1, 6), nodes (N+1, 12), xp_nodes (N+1, 18))``.
+    """
+    n = problem.n_intervals
+    x0 = start_state(params, problem)
+    tau = jnp.linspace(0.0, 1.0, n + 1)
+    s, ds, dds = _quintic(tau)
+    d = xa_goal - x0[:6]
+    xa = x0[:6] + s[:, None] * d
+    xad = ds[:, None] * d / problem.T
+    xadd = dds[:, None] * d / problem.T ** 2
+    guess = home_configuration(params, problem.b_start, check=False)[:18]
+
+    def fk(g, a):
+        sol = forward_kinematics(params, a, g)
+        return sol.xp, sol
+
+    _, sols = jax.lax.scan(fk, guess, xa)
+    eff = jax.vmap(lambda q, v, a: inverse_dynamics(params, q, v, a)[0])(sols.q, xad, xadd)
+    return eff, jnp.concatenate([xa, xad], axis=1), sols.xp
+
+
+# ------------------------------------------------------------------- the solver
+class _Index(NamedTuple):
+    nu: int
+    nx: int
+    nz: int
+
+
+def _index(problem):
+    n = problem.n_intervals
+    nu = (n + 1) * 6
+    nx = (n - 1) * 12
+    return _Index(nu, nx, nu + nx)
+
+
+def _unpack(problem, z):
+    ix = _index(problem)
+    return z[:ix.nu].reshape(-1, 6), z[ix.nu:].reshape(-1, 12)
+
+
+def _assemble_C(problem, Jac):
+    """Dense ``∂c/∂z`` (12N, nz) from the segment Jacobians ``Jac`` (N, 12, 24)."""
+    n = problem.n_intervals
+    ix = _index(problem)
+    C = jnp.zeros((n, 12, ix.nz))
+    k = np.arange(n)
+    ucol = np.arange(6)
+    # ∂c_k/∂u_k and ∂c_k/∂u_{k+1}
+    C = C.at[k[:, None, None], np.arange(12)[None, :, None],
+             (6 * k[:, None, None] + ucol[None, None, :])].set(Jac[:, :, 12:18])
+    C = C.at[k[:, None, None], np.arange(12)[None, :, None],
+             (6 * (k[:, None, None] + 1) + ucol[None, None, :])].set(Jac[:, :, 18:24])
+    # ∂c_k/∂x_k for k >= 1 (x_0 is fixed): column block of interior node k-1
+    kk = np.arange(1, n)
+    xcol = ix.nu + 12 * (kk[:, None, None] - 1) + np.arange(12)[None, None, :]
+    C = C.at[kk[:, None, None], np.arange(12)[None, :, None], xcol].set(Jac[1:, :, :12])
+    # ∂c_k/∂x_{k+1} = -I for k+1 <= n-1 (x_n is fixed)
+    kk = np.arange(0, n - 1)
+    r = np.arange(12)
+    C = C.at[kk[:, None], r[None, :], ix.nu + 12 * kk[:, None] + r[None, :]].set(-1.0)
+    return C.reshape(12 * n, ix.nz)
+
+
+def _limits_matrix(params, problem):
+    """``g(z) = G z − h ≤ 0`` for the interior node states: (4·3·(N−1), nz) and (…,)."""
+    n = problem.n_intervals
+    ix = _index(problem)
+    b_min, b_max, beta_max = problem.limits(params)
+    rows, cols, sgn, rhs = [], [], [], []
+    r = 0
+    for k in range(n - 1):
+        base = ix.nu + 12 * k
+        for i in range(3):  # beta_i <= beta_max, -beta_i <= beta_max
+            for s, kind in ((1.0, 0), (-1.0, 0)):
+                rows.append(r)
+                cols.append(base + i)
+                sgn.append(s)
+                rhs.append(kind)
+                r += 1
+        for i in range(3):  # b_i <= b_max, -b_i <= -b_min
+            for s, kind in ((1.0, 1), (-1.0, 2)):
+                rows.append(r)
+                cols.append(base + 3 + i)
+                sgn.append(s)
+                rhs.append(kind)
+                r += 1
+    G = np.zeros((r, ix.nz))
+    G[rows, cols] = sgn
+    kinds = np.array(rhs)
+    h = jnp.where(kinds == 0, beta_max, jnp.where(kinds == 1, b_max, -b_min))
+    return jnp.asarray(G), h
+
+
+class _State(NamedTuple):
+    z: jax.Array           # accepted point
+    xp: jax.Array          # (N, 18) passive warm starts at the segment starts
+    c: jax.Array           # (12N,) continuity at z
+    C: jax.Array           # (12N, nz) its Jacobian
+    ok: jax.Array
+    dz: jax.Array          # Gauss–Newton step from z
+    z_unused: jax.Array
+    pred: jax.Array        # predicted merit decrease along dz
+    phi: jax.Array         # ℓ1 merit at z
+    lam: jax.Array         # continuity multipliers (12N,)
+    mu: jax.Array          # limit multipliers
+    nu: jax.Array          # ℓ1 penalty weight
+    alpha: jax.Array       # step length of the pending trial
+    k: jax.Array
+    done: jax.Array
+    hist: History
+
+
+def _linearize(params, problem, x_start, x_goal, z, xp):
+    U, Xi = _unpack(problem, z)
+    X = _node_states(problem, x_start, x_goal, Xi)
+    xe, xpe, ok, Jac = jax.vmap(
+        lambda x, p, a, b: _segment_jacobian(params, problem, x, p, a, b))(
+        X[:-1], xp, U[:-1], U[1:])
+    c = (xe - X[1:]).reshape(-1)
+    # next warm starts: the passive solution reached at each segment's end is the
+    # guess for the following segment's start (it does not change the answer)
+    xp_next = jnp.concatenate([xp[:1], xpe[:-1]], axis=0)
+    return c, _assemble_C(problem, Jac), ok.all(), xp_next
+
+
+def merit(params, problem, x_start, x_goal, z, xp, lam, mu, rho):
+    """The augmented-Lagrangian merit ``φ`` () at ``z`` (reverse-mode differentiable)."""
+    Hm = jnp.asarray(effort_hessian(problem))
+    U, Xi = _unpack(problem, z)
+    c, _, _ = continuity(params, problem, x_start, x_goal, U, Xi, xp)
+    c = c.reshape(-1)
+    G, hv = _limits_matrix(params, problem)
+    g = G @ z - hv
+    u = z[:_index(problem).nu]
+    return (u @ Hm @ u + lam @ c + 0.5 * rho * c @ c
+            + 0.5 / rho * jnp.sum(jnp.maximum(0.0, mu + rho * g) ** 2 - mu ** 2))
+
+
+def _solve_core(params, problem, opts, xa_goal, init):
+    """One goal; ``init = (efforts (N+1, 6), nodes (N+1, 12), xp_nodes (N+1, 18))``.
+
+    Each iteration linearises the segments once (at the trial point), accepts or
+    rejects it on the ℓ1 merit, and from the accepted point solves the Gauss–Newton
+    KKT system for the next step and the continuity multipliers."""
+    ix = _index(problem)
+    n = problem.n_intervals
+    nU, nz, nc = ix.nu, ix.nz, 12 * n
+    x_start = start_state(params, problem)
+    x_goal = jnp.concatenate([xa_goal, jnp.zeros(6)])
+    eff0, nodes0, xp_nodes0 = init
+    z0 = jnp.concatenate([eff0.reshape(-1), nodes0[1:-1].reshape(-1)])
+    Hm = jnp.asarray(effort_hessian(problem))
+    G, hv = _limits_matrix(params, problem)
+    h_scale = jnp.max(jnp.diag(Hm))
+    rho = opts.rho0 * h_scale  # penalty of the limit rows, relative to the cost's curvature
+
+    def cost_terms(z, mu):
+        """Effort cost plus the augmented-Lagrangian term of the limits: value, gradient,
+        Gauss–Newton Hessian."""
+        u = z[:nU]
+        g = G @ z - hv
+        m_eff = jnp.maximum(0.0, mu + rho * g)
+        val = u @ Hm @ u + 0.5 / rho * jnp.sum(m_eff ** 2 - mu ** 2)
+        grad = jnp.concatenate([2 * Hm @ u, jnp.zeros(ix.nx)]) + G.T @ m_eff
+        Ga = G * ((mu + rho * g) > 0)[:, None]
+        hess = jnp.zeros((nz, nz)).at[:nU, :nU].set(2 * Hm) + rho * Ga.T @ Ga
+        return val, grad, hess, g
+
+    def violation(c, g):
+        return jnp.maximum(jnp.max(jnp.abs(c)), jnp.maximum(0.0, jnp.max(g, initial=0.0)))
+
+    def merit_l1(z, c, mu, nu):
+        return cost_terms(z, mu)[0] + nu * jnp.sum(jnp.abs(c))
+
+    nan = jnp.full(opts.max_iter, jnp.nan)
+    st = _State(z0, xp_nodes0[:-1], jnp.zeros(nc), jnp.zeros((nc, nz)), jnp.array(False),
+                jnp.zeros(nz), z0, jnp.array(0.0), jnp.array(jnp.inf), jnp.zeros(nc),
+                jnp.zeros(G.shape[0]), jnp.array(0.0), jnp.array(1.0), jnp.array(0),
+                jnp.array(False), History(nan, nan, nan, nan, nan, nan))
+
+    def cond(s):
+        return (~s.done) & (s.k < opts.max_iter)
+
+    def body(s):
+        first = s.k == 0
+        z_try = s.z + s.alpha * s.dz
+        c_t, C_t, ok_t, xp_t = _linearize(params, problem, x_start, x_goal, z_try, s.xp)
+        phi_t = merit_l1(z_try, c_t, s.mu, s.nu)
+        # Armijo on the ℓ1 merit (directional derivative bounded by -pred)
+        accept = first | (jnp.isfinite(phi_t) & ok_t
+                          & (phi_t <= s.phi - 1e-4 * s.alpha * s.pred))
+        sel = lambda a, b: jnp.where(accept, a, b)
+        z, c, C, ok, xp = (sel(z_try, s.z), sel(c_t, s.c), sel(C_t, s.C), sel(ok_t, s.ok),
+                           sel(xp_t, s.xp))
+        step = jnp.where(first, 0.0, jnp.max(jnp.abs(s.alpha * s.dz))) * accept
+        # limit multipliers: first-order update at accepted points
+        _, _, _, g = cost_terms(z, s.mu)
+        mu = jnp.where(accept & ~first, jnp.maximum(0.0, s.mu + rho * g), s.mu)
+        val, grad, hess, g = cost_terms(z, mu)
+        viol = violation(c, g)
+        scale = 1.0 + jnp.max(jnp.abs(grad))
+        stat = jnp.max(jnp.abs(grad + C.T @ s.lam)) / scale
+        # Gauss–Newton KKT system: [H + δI, Cᵀ; C, 0] [dz; λ] = [-∇; -c]
+        reg = opts.damping0 * h_scale
+        K = jnp.block([[hess + reg * jnp.eye(nz), C.T], [C, jnp.zeros((nc, nc))]])
+        sol = jnp.linalg.solve(K, -jnp.concatenate([grad, c]))
+        dz_new, lam_new = sol[:nz], sol[nz:]
+        small = jnp.max(jnp.abs(dz_new)) <= opts.tol_step * (1.0 + jnp.max(jnp.abs(z)))
+        done = (viol <= opts.tol_violation) & ok & ((stat <= opts.tol_stationarity) | small)
+        done = done & ~first
+        nu = jnp.maximum(s.nu, 2.0 * jnp.max(jnp.abs(lam_new)))
+        phi = merit_l1(z, c, mu, nu)
+        # predicted decrease of the ℓ1 merit along dz (positive for a descent step)
+        pred = -(grad @ dz_new) + nu * jnp.sum(jnp.abs(c)) - 0.0 * val
+        pred = jnp.maximum(pred, 0.0)
+        alpha = jnp.where(accept, 1.0, s.alpha * 0.3)
+        dz = jnp.where(accept, dz_new, s.dz)
+        lam = jnp.where(accept, lam_new, s.lam)
+        pred = jnp.where(accept, pred, s.pred)
+        phi = jnp.where(accept, phi, s.phi)
+        nu = jnp.where(accept, nu, s.nu)
+        i = s.k
+        h = s.hist
+        if opts.progress:
+            jax.debug.print(
+                "iter {i:3d}  cost {c:.10e}  violation {v:.2e}  |grad L| {g:.2e}  "
+                "step {st:.2e}  alpha {a:.1e}", i=i, c=z[:nU] @ Hm @ z[:nU], v=viol, g=stat,
+                st=step, a=s.alpha)
+        hist = History(h.cost.at[i].set(z[:nU] @ Hm @ z[:nU]), h.violation.at[i].set(viol),
+                       h.grad_norm.at[i].set(stat), h.step.at[i].set(step),
+                       h.alpha.at[i].set(s.alpha), h.merit.at[i].set(phi))
+        return _State(z, xp, c, C, ok, dz, z, pred, phi, lam, mu, nu, alpha, s.k + 1, done,
+                      hist)
+
+    s = jax.lax.while_loop(cond, body, st)
+    U, Xi = _unpack(problem, s.z)
+    viol = violation(s.c, G @ s.z - hv)
+    return TrajOptResult(
+        U, _node_states(problem, x_start, x_goal, Xi), effort_cost(problem, U), viol,
+        s.c.reshape(n, 12), s.k, s.done, s.ok, s.lam.reshape(n, 12), s.hist)
+
+
+_solve_jit = jax.jit(_solve_core, static_argnums=(1, 2))
+_solve_batch_jit = jax.jit(jax.vmap(_solve_core, in_axes=(None, None, None, 0, 0)),
+                           static_argnums=(1, 2))
+_initial_guess_jit = jax.jit(initial_guess, static_argnums=1)
+_initial_guess_batch_jit = jax.jit(jax.vmap(initial_guess, in_axes=(None, None, 0)),
+                                   static_argnums=1)
+
+
+def solve(params: Params, problem: TrajOptProblem = TrajOptProblem(),
+          opts: SolverOptions = SolverOptions(), xa_goal: jax.Array | None = None,
+          init=None) -> TrajOptResult:
+    """Solve the minimum-effort problem for one goal (jit-compiled end to end).
+
+    ``xa_goal`` (6,) the goal actuators (default: :func:`check_goal` of the problem's
+    goal pose, which raises :class:`TrajOptError` for an unreachable goal); ``init``
+    the start point ``(efforts, nodes, xp_nodes)`` (default :func:`initial_guess`).  Check
+    ``result.converged``; an infeasible problem returns its best point with
+    ``converged == False`` and its ``violation``.
+    """
+    ensure_x64()
+    if xa_goal is None:
+        xa_goal = check_goal(params, problem)
+    xa_goal = jnp.asarray(xa_goal, jnp.float64)
+    init = _initial_guess_jit(params, problem, xa_goal) if init is None else init
+    return _solve_jit(params, problem, opts, xa_goal, init)
+
+
+def solve_batch(params: Params, problem: TrajOptProblem, xa_goals: jax.Array,
+                opts: SolverOptions = SolverOptions()) -> TrajOptResult:
+    """Solve for a batch of goals ``xa_goals`` (B, 6) at once (``vmap`` of :func:`solve`);
+    every field of the result has a leading batch axis.  One goal's failure does not
+    spoil the others (check ``converged`` per item)."""
+    ensure_x64()
+    xa_goals = jnp.asarray(xa_goals, jnp.float64)
+    init = _initial_guess_batch_jit(params, problem, xa_goals)
+    return _solve_batch_jit(params, problem, opts, xa_goals, init)
+
+
+# ------------------------------------------------------------------- outputs, checks
+@jax.jit
+def _fk_path(params, xa, guess):
+    def step(g, a):
+        sol = forward_kinematics(params, a, g)
+        return jnp.where(sol.converged, sol.xp, g), sol.q
+
+    return jax.lax.scan(step, guess, xa)[1]
+
+
+def _segments_dense(params, problem, efforts, nodes, xp_nodes):
+    m = problem.steps_per_interval
+
+    def one(x, xp, a, b):
+        def step(c, j):
+            x, xp = c
+            u0 = a + (j / m) * (b - a)
+            u1 = a + ((j + 1) / m) * (b - a)
+            x, xp, _ = rk4_step(params, x, xp, u0, u1, problem.dt)
+            return (x, xp), x
+
+        return jax.lax.scan(step, (x, xp), jnp.arange(m))[1]
+
+    return jax.vmap(one)(nodes[:-1], xp_nodes, efforts[:-1], efforts[1:])
+
+
+_segments_dense_jit = jax.jit(_segments_dense, static_argnums=1)
+
+
+def segment_trajectory(params: Params, problem: TrajOptProblem, efforts, nodes):
+    """The motion the optimiser sees: each segment integrated from its node state.
+
+    Returns numpy ``(t (N·m + 1,), X (N·m + 1, 12), q (N·m + 1, 24))`` at every RK4
+    step (``q`` by forward kinematics along the path)."""
+    nodes = jnp.asarray(nodes)
+    home = home_configuration(params, problem.b_start, check=False)[:18]
+    xp_nodes = _fk_path(params, nodes[:, :6], home)[:, :18]
+    seg = _segments_dense_jit(params, problem, jnp.asarray(efforts), nodes, xp_nodes[:-1])
+    X = np.concatenate([np.asarray(nodes[:1]), np.asarray(seg).reshape(-1, 12)])
+    q = np.asarray(_fk_path(params, jnp.asarray(X[:, :6]), home))
+    t = np.linspace(0.0, problem.T, X.shape[0])
+    return t, X, q
+
+
+def verify(params: Params, problem: TrajOptProblem, efforts, xa_goal, pose_goal,
+           refine: int = 4) -> dict:
+    """Re-simulate the efforts (single shooting from the start) with RK4 at ``dt/refine``
+    and report the final errors: ``pose_error`` (max-norm of Q's pose minus the goal,
+    m and rad), ``velocity_error`` (max-norm of the final Ẋa), ``actuator_error``,
+    ``max_limit_excess`` along every step (m or rad, ≤ 0 when inside the limits).
+
+    A fine fixed-step RK4 stands in for the adaptive integrator of the simulator
+    issue, which is not on this branch yet."""
+    fine = dataclasses.replace(problem, dt=problem.dt / refine)
+    x0 = start_state(params, problem)
+    X, XP, ok = _rollout_jit(params, fine, x0, jnp.asarray(efforts))
+    X = np.asarray(X)
+    xf = X[-1]
+    q_end = np.asarray(forward_kinematics(params, jnp.asarray(xf[:6]), XP[-1]).q)
+    b_min, b_max, beta_max = (float(v) for v in problem.limits(params))
+    excess = max(np.abs(X[:, :3]).max() - beta_max, X[:, 3:6].max() - b_max,
+                 b_min - X[:, 3:6].min())
+    return {"integrator": f"RK4, dt = {fine.dt:g} s (fixed step, single shooting)",
+            "pose_error": float(np.abs(q_end[:6] - np.asarray(pose_goal)).max()),
+            "actuator_error": float(np.abs(xf[:6] - np.asarray(xa_goal)).max()),
+            "velocity_error": float(np.abs(xf[6:]).max()),
+            "max_limit_excess": float(excess), "kinematics_ok": bool(ok)}
+
+
+_rollout_jit = jax.jit(rollout, static_argnums=1)

@@ -1,0 +1,95 @@
+"""Minimum-effort motion to a goal pose (issue 5; no paper figure: an extension of the
+paper's inverse/forward dynamics study, Fig. 9-12, to optimal control).
+
+Solves the benchmark problem (``ctjax.optimize.TrajOptProblem`` defaults: from home at
+b = 0.35 m to Q shifted by (+0.03, +0.02, -0.02) m with thetaQ = +0.30 rad, at rest, in
+1 s) with ctjax's solver and with CasADi + IPOPT from the same start point, and writes:
+
+* ``min_effort_efforts.png`` — both solvers' efforts (IPOPT dashed);
+* ``min_effort_motion.png`` — the pose of Q and P along ctjax's optimal motion;
+* ``min_effort_convergence.png`` — cost and violation per iteration, both solvers;
+* ``min_effort.json`` — cost, violation, iterations, times of both, and the
+  re-simulation check (fine fixed-step RK4 from the start, single shooting).
+
+``--quick`` solves the small problem of the tests (T = 0.2 s, 4 intervals) instead.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from pathlib import Path
+
+import jax
+import numpy as np
+
+import ctjax
+from ctjax.io import atomic_path
+from ctjax.ipopt_baseline import IpoptBaseline
+from ctjax.optimize import (
+    SolverOptions,
+    TrajOptProblem,
+    _initial_guess_jit,
+    _solve_jit,
+    check_goal,
+    goal_pose,
+    segment_trajectory,
+    verify,
+)
+from ctjax.plots.optimisation import plot_convergence, plot_efforts, plot_motion
+
+SMALL = TrajOptProblem(T=0.2, n_intervals=4, dt=0.025, goal_shift=(0.01, 0.005, -0.005),
+                       goal_angles=(0.0, 0.05, 0.0))
+
+
+def main(argv: list[str] | None = None) -> dict:
+    ap = argparse.ArgumentParser(description=__doc__,
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--output", type=Path, required=True, help="output folder")
+    ap.add_argument("--quick", action="store_true", help="small problem (seconds, not minutes)")
+    ap.add_argument("--no-ipopt", action="store_true", help="skip the IPOPT baseline")
+    args = ap.parse_args(argv)
+    params = ctjax.Params.paper()
+    problem = SMALL if args.quick else TrajOptProblem()
+    xa = check_goal(params, problem)
+    init = jax.block_until_ready(_initial_guess_jit(params, problem, xa))
+    opts = SolverOptions()
+    t0 = time.perf_counter()
+    comp = _solve_jit.lower(params, problem, opts, xa, init).compile()
+    compile_s = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    r = jax.block_until_ready(comp(params, xa, init))
+    solve_s = time.perf_counter() - t0
+    it = int(r.iterations)
+    hist = {"ctjax": {k: np.asarray(getattr(r.history, k))[:it] for k in ("cost", "violation")}}
+    out = {"ctjax": {"cost": float(r.cost), "max_violation": float(r.violation),
+                     "iterations": it, "compile_s": compile_s, "solve_s": solve_s,
+                     "converged": bool(r.converged)}}
+    U = np.asarray(r.efforts)
+    others = []
+    if not args.no_ipopt:
+        ip = IpoptBaseline(params, problem).solve(np.asarray(xa), tuple(np.asarray(v)
+                                                                       for v in init))
+        out["ipopt"] = {"cost": ip.cost, "max_violation": ip.violation,
+                        "iterations": ip.iterations, "compile_s": ip.build_s,
+                        "solve_s": ip.solve_s, "converged": ip.success}
+        out["relative_cost_difference"] = abs(ip.cost - float(r.cost)) / ip.cost
+        hist["ipopt"] = ip.history
+        others.append(("IPOPT", ip.efforts))
+    out["verification"] = verify(params, problem, U, np.asarray(xa), goal_pose(params, problem))
+    d = args.output
+    d.mkdir(parents=True, exist_ok=True)
+    t_nodes = np.linspace(0, problem.T, problem.n_intervals + 1)
+    plot_efforts(d / "min_effort_efforts.png", t_nodes, U, "ctjax", others)
+    t, _, q = segment_trajectory(params, problem, U, np.asarray(r.nodes))
+    plot_motion(d / "min_effort_motion.png", t, q)
+    plot_convergence(d / "min_effort_convergence.png", hist)
+    with atomic_path(d / "min_effort.json") as tmp:
+        tmp.write_text(json.dumps(out, indent=2))
+    print(json.dumps(out, indent=2))
+    return out
+
+
+if __name__ == "__main__":
+    main()

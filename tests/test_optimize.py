@@ -1,0 +1,201 @@
+"""Trajectory optimisation (issue 5) on a small version of the benchmark problem.
+
+T = 0.2 s, 4 control intervals, RK4 with dt = 25 ms (2 steps per interval), a small goal:
+the same structure as the full problem (multiple shooting, limits, goal at rest), small
+enough that every jitted function compiles once and solves in seconds.
+"""
+
+from __future__ import annotations
+
+import json
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import ctjax
+from ctjax.casadi_model import CasadiModel
+from ctjax.optimize import (
+    SolverOptions,
+    TrajOptError,
+    TrajOptProblem,
+    _index,
+    _initial_guess_jit,
+    check_goal,
+    effort_cost,
+    effort_hessian,
+    merit,
+    solve,
+    solve_batch,
+    start_state,
+)
+
+SMALL = TrajOptProblem(T=0.2, n_intervals=4, dt=0.025, goal_shift=(0.01, 0.005, -0.005),
+                       goal_angles=(0.0, 0.05, 0.0))
+OPTS = SolverOptions(max_iter=60)
+
+ROUND_OFF = 1e-9        # relative: two float64 formulations of the same dynamics
+SAME_OPTIMUM = 1e-3     # relative cost difference the issue asks for (both feasible)
+FEASIBLE = 1e-6         # goal pose / final velocity / continuity tolerance of the issue
+FD_REL = 1e-5           # central differences with h = 1e-6 on an O(1) merit: O(h^2) + round-off/h
+
+
+@pytest.fixture(scope="module")
+def params():
+    with pytest.warns(ctjax.ParamsWarning):  # the paper's I_Q (MODEL.md)
+        return ctjax.Params.paper()
+
+
+@pytest.fixture(scope="module")
+def goal(params):
+    return check_goal(params, SMALL)
+
+
+@pytest.fixture(scope="module")
+def init(params, goal):
+    return _initial_guess_jit(params, SMALL, goal)
+
+
+@pytest.fixture(scope="module")
+def jax_solution(params, goal, init):
+    return solve(params, SMALL, OPTS, xa_goal=goal, init=init)
+
+
+def test_effort_cost_is_exact_integral():
+    """uᵀHu equals a fine trapezoid quadrature of the weighted piecewise-linear square."""
+    rng = np.random.default_rng(1)
+    U = rng.normal(size=(SMALL.n_intervals + 1, 6))
+    t_nodes = np.linspace(0, SMALL.T, SMALL.n_intervals + 1)
+    t = np.linspace(0, SMALL.T, 40001)
+    u = np.column_stack([np.interp(t, t_nodes, U[:, j]) for j in range(6)])
+    ref = np.trapezoid((u ** 2) @ np.asarray(SMALL.weights), t)
+    H = effort_hessian(SMALL)
+    assert abs(U.ravel() @ H @ U.ravel() - ref) < 1e-7 * ref  # trapezoid error O(dt^2)
+    assert abs(float(effort_cost(SMALL, jnp.asarray(U))) - ref) < 1e-7 * ref
+
+
+def test_merit_gradient_matches_finite_differences(params, goal, init):
+    """Reverse-mode gradient of the merit (through the segment rollouts) vs central FD."""
+    eff, nodes, xp = init
+    z = jnp.concatenate([eff.reshape(-1), nodes[1:-1].reshape(-1)])
+    n = SMALL.n_intervals
+    rng = np.random.default_rng(2)
+    lam = jnp.asarray(rng.normal(size=12 * n))
+    mu = jnp.zeros(4 * 3 * (n - 1))
+    x0 = start_state(params, SMALL)
+    xg = jnp.concatenate([goal, jnp.zeros(6)])
+    f = jax.jit(jax.value_and_grad(
+        lambda z_: merit(params, SMALL, x0, xg, z_, xp[:-1], lam, mu, 1e3)))
+    _, g = f(z)
+    h = 1e-6
+    for _ in range(3):
+        d = jnp.asarray(rng.normal(size=_index(SMALL).nz))
+        fd = (f(z + h * d)[0] - f(z - h * d)[0]) / (2 * h)
+        assert abs(float(g @ d) - float(fd)) <= FD_REL * (1 + abs(float(fd)))
+
+
+def test_casadi_model_matches_ctjax(params):
+    """M, G, C q̇, the reduced model, the efforts and an RK4 step agree to round-off."""
+    cm = CasadiModel(params)
+    rng = np.random.default_rng(3)
+    for _ in range(2):
+        xa = np.concatenate([rng.uniform(-0.3, 0.3, 3), rng.uniform(0.30, 0.42, 3)])
+        sol = ctjax.forward_kinematics(params, xa)
+        assert bool(sol.converged)
+        q = np.asarray(sol.q)
+        xad, xadd, u = rng.normal(size=6) * 0.5, rng.normal(size=6), rng.normal(size=6)
+        xp_c = np.asarray(cm.fk(ctjax.home_configuration(params, 0.35)[:18], xa)).ravel()
+        np.testing.assert_allclose(xp_c, q[:18], atol=1e-11)
+        qd = np.asarray(ctjax.null_space(params, q) @ xad)
+        M, Cqd, G, _ = (np.asarray(v) for v in cm.lagrange(q, qd))
+        for mine, ref in ((M, ctjax.mass_matrix(params, q)), (G.ravel(), ctjax.gravity_vector(
+                params, q)), (Cqd.ravel(), ctjax.coriolis_vector(params, q, qd))):
+            ref = np.asarray(ref)
+            assert np.abs(mine - ref).max() <= ROUND_OFF * (1 + np.abs(ref).max())
+        Mt, bias, _ = (np.asarray(v) for v in cm.reduced(q, xad))
+        red = ctjax.reduced_model_fast(params, q, xad)  # virtual work: another formulation
+        assert np.abs(Mt - red.M_tilde).max() <= ROUND_OFF * np.abs(Mt).max()
+        assert np.abs(bias.ravel() - red.bias).max() <= ROUND_OFF * (1 + np.abs(bias).max())
+        eff_c = Mt @ xadd + bias.ravel()
+        eff_j = np.asarray(ctjax.inverse_dynamics(params, q, xad, xadd)[0])
+        assert np.abs(eff_c - eff_j).max() <= ROUND_OFF * (1 + np.abs(eff_j).max())
+        x = np.concatenate([xa, xad])
+        xn_c = np.asarray(cm.rk4(x, q[:18], u, 2 * u, 0.01)[0]).ravel()
+        xn_j = np.asarray(ctjax.simulation.rk4_step(params, x, q[:18], u, 2 * u, 0.01)[0])
+        assert np.abs(xn_c - xn_j).max() <= ROUND_OFF * (1 + np.abs(xn_j).max())
+
+
+def test_jax_solution_feasible(jax_solution, params, goal):
+    r = jax_solution
+    assert bool(r.converged) and bool(r.kinematics_ok)
+    assert float(r.violation) <= FEASIBLE
+    np.testing.assert_allclose(np.asarray(r.nodes[-1, :6]), np.asarray(goal), atol=0)
+    # the continuity residual of the last segment is the final-state error
+    assert np.abs(np.asarray(r.continuity)).max() <= FEASIBLE
+
+
+def test_same_optimum_as_ipopt(jax_solution, params, goal, init):
+    """ctjax's solver and IPOPT on the same discretised problem: same cost, both feasible."""
+    from ctjax.ipopt_baseline import IpoptBaseline
+
+    ip = IpoptBaseline(params, SMALL).solve(np.asarray(goal), init)
+    assert ip.success, ip.status
+    assert ip.violation <= FEASIBLE
+    assert float(jax_solution.violation) <= FEASIBLE
+    rel = abs(float(jax_solution.cost) - ip.cost) / ip.cost
+    assert rel < SAME_OPTIMUM, (float(jax_solution.cost), ip.cost)
+    # the efforts themselves agree too (a strictly convex cost has one minimiser nearby)
+    peak = np.abs(ip.efforts).max()
+    assert np.abs(np.asarray(jax_solution.efforts) - ip.efforts).max() <= 1e-2 * peak
+
+
+def test_batch_equals_one_at_a_time(params, jax_solution, goal):
+    """A vmapped solve over goals gives each goal's unbatched answer."""
+    other = dataclass_goal(params, (0.0, 0.01, 0.0), (0.0, -0.04, 0.0))
+    goals = jnp.stack([goal, other])
+    rb = solve_batch(params, SMALL, goals, OPTS)
+    r2 = solve(params, SMALL, OPTS, xa_goal=other)
+    for k, r in enumerate((jax_solution, r2)):
+        assert bool(rb.converged[k])
+        np.testing.assert_allclose(np.asarray(rb.efforts[k]), np.asarray(r.efforts),
+                                   rtol=1e-7, atol=1e-7 * float(np.abs(r.efforts).max()))
+        assert abs(float(rb.cost[k]) - float(r.cost)) <= 1e-8 * float(r.cost)
+
+
+def dataclass_goal(params, shift, angles):
+    import dataclasses
+    return check_goal(params, dataclasses.replace(SMALL, goal_shift=shift, goal_angles=angles))
+
+
+def test_unreachable_goal_has_clear_message(params):
+    import dataclasses
+    far = dataclasses.replace(SMALL, goal_shift=(0.0, 0.5, 0.0))
+    with pytest.raises(TrajOptError, match="outside the workspace"):
+        check_goal(params, far)
+    tilted = dataclasses.replace(SMALL, goal_shift=(0.0, 0.0, 0.0), goal_angles=(0.0, 0.0, 0.0),
+                                 b_start=0.35, b_max=0.34)
+    with pytest.raises(TrajOptError, match=r"outside the limits: .*b1 = 0\.35"):
+        check_goal(params, tilted)
+
+
+def test_cli_unreachable_goal_writes_nothing(tmp_path, capsys):
+    from ctjax.cli import main
+
+    out = tmp_path / "out"
+    rc = main(["optimize", "--goal", "0", "0.5", "0", "--T", "0.2", "--intervals", "4",
+               "--dt", "0.025", "--output", str(out)])
+    assert rc == 2
+    assert "outside the workspace" in capsys.readouterr().err
+    assert not out.exists() or not any(out.iterdir())
+
+
+def test_summary_keys_documented():
+    """summary.json keys promised by the issue are written by the CLI (source check)."""
+    import inspect
+
+    from ctjax.cli import optimize as cli
+    src = inspect.getsource(cli.run)
+    for key in ("cost", "max_violation", "iterations", "compile_s", "solve_s", "method"):
+        assert f'"{key}"' in src
+    json.dumps({})  # json is what writes it
