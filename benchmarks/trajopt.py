@@ -40,7 +40,7 @@ from ctjax.optimize import (
     goal_pose,
 )
 
-SMALL = TrajOptProblem(T=0.2, n_intervals=4, dt=0.025, goal_shift=(0.01, 0.005, -0.005),
+SMALL = TrajOptProblem(T=0.15, n_intervals=3, dt=0.05, goal_shift=(0.01, 0.005, -0.005),
                        goal_angles=(0.0, 0.05, 0.0))
 
 

@@ -133,8 +133,10 @@ class CasadiModel:
         xp = ca.MX.sym("xp", 18)
         xa = ca.MX.sym("xa", 6)
         res = ca.Function("fk_res", [xp, xa], [self.f(ca.vertcat(xp, xa))])
-        self.fk = ca.rootfinder("fk", "newton", res,
-                                {"abstol": fk_tol, "max_iter": 30, "error_on_fail": False})
+        # "fast_newton": plain Newton that CasADi can also generate C code for
+        self.fk = ca.rootfinder("fk", "fast_newton", res,
+                                {"abstol": fk_tol, "abstolStep": 1e-15, "max_iter": 30,
+                                 "error_on_fail": False})
         # State derivative and one RK4 step
         x = ca.MX.sym("x", 12)
         u = ca.MX.sym("u", 6)

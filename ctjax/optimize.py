@@ -342,10 +342,14 @@ def _quintic(tau):
     return s, ds, dds
 
 
-def initial_guess(params: Params, problem: TrajOptProblem, xa_goal: jax.Array):
-    """Rest-to-rest quintic in actuator space and its inverse-dynamics efforts at the nodes.
+def initial_guess(params: Params, problem: TrajOptProblem, xa_goal: jax.Array,
+                  efforts: str = "inverse-dynamics"):
+    """Rest-to-rest quintic in actuator space (node states) and node efforts.
 
-    Returns ``(efforts (N+1, 6), nodes (N+1, 12), xp_nodes (N+1, 18))``.
+    ``efforts``: ``"inverse-dynamics"`` (the efforts that drive the quintic, a start
+    close to feasible) or ``"zero"`` (cheaper to compile; the first Gauss–Newton step
+    finds the gravity load).  Returns ``(efforts (N+1, 6), nodes (N+1, 12),
+    xp_nodes (N+1, 18))``.
     """
     n = problem.n_intervals
     x0 = start_state(params, problem)
@@ -362,7 +366,13 @@ def initial_guess(params: Params, problem: TrajOptProblem, xa_goal: jax.Array):
         return sol.xp, sol
 
     _, sols = jax.lax.scan(fk, guess, xa)
-    eff = jax.vmap(lambda q, v, a: inverse_dynamics(params, q, v, a)[0])(sols.q, xad, xadd)
+    if efforts == "inverse-dynamics":
+        eff = jax.vmap(lambda q, v, a: inverse_dynamics(params, q, v, a)[0])(sols.q, xad, xadd)
+    elif efforts == "zero":
+        eff = jnp.zeros((n + 1, 6))
+    else:
+        raise ValueError(f"initial_guess: efforts must be 'inverse-dynamics' or 'zero', "
+                         f"got {efforts!r}")
     return eff, jnp.concatenate([xa, xad], axis=1), sols.xp
 
 
@@ -590,9 +600,7 @@ def _solve_core(params, problem, opts, xa_goal, init):
 _solve_jit = jax.jit(_solve_core, static_argnums=(1, 2))
 _solve_batch_jit = jax.jit(jax.vmap(_solve_core, in_axes=(None, None, None, 0, 0)),
                            static_argnums=(1, 2))
-_initial_guess_jit = jax.jit(initial_guess, static_argnums=1)
-_initial_guess_batch_jit = jax.jit(jax.vmap(initial_guess, in_axes=(None, None, 0)),
-                                   static_argnums=1)
+_initial_guess_jit = jax.jit(initial_guess, static_argnums=(1, 3))
 
 
 def solve(params: Params, problem: TrajOptProblem = TrajOptProblem(),
@@ -615,13 +623,15 @@ def solve(params: Params, problem: TrajOptProblem = TrajOptProblem(),
 
 
 def solve_batch(params: Params, problem: TrajOptProblem, xa_goals: jax.Array,
-                opts: SolverOptions = SolverOptions()) -> TrajOptResult:
+                opts: SolverOptions = SolverOptions(), init=None) -> TrajOptResult:
     """Solve for a batch of goals ``xa_goals`` (B, 6) at once (``vmap`` of :func:`solve`);
     every field of the result has a leading batch axis.  One goal's failure does not
     spoil the others (check ``converged`` per item)."""
     ensure_x64()
     xa_goals = jnp.asarray(xa_goals, jnp.float64)
-    init = _initial_guess_batch_jit(params, problem, xa_goals)
+    if init is None:  # per goal, with the unbatched (already compiled) guess
+        inits = [_initial_guess_jit(params, problem, g) for g in xa_goals]
+        init = tuple(jnp.stack([i[j] for i in inits]) for j in range(3))
     return _solve_batch_jit(params, problem, opts, xa_goals, init)
 
 

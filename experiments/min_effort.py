@@ -11,7 +11,7 @@ b = 0.35 m to Q shifted by (+0.03, +0.02, -0.02) m with thetaQ = +0.30 rad, at r
 * ``min_effort.json`` — cost, violation, iterations, times of both, and the
   re-simulation check (fine fixed-step RK4 from the start, single shooting).
 
-``--quick`` solves the small problem of the tests (T = 0.2 s, 4 intervals) instead.
+``--quick`` solves the small problem of the tests (T = 0.15 s, 3 intervals) instead.
 """
 
 from __future__ import annotations
@@ -39,7 +39,7 @@ from ctjax.optimize import (
 )
 from ctjax.plots.optimisation import plot_convergence, plot_efforts, plot_motion
 
-SMALL = TrajOptProblem(T=0.2, n_intervals=4, dt=0.025, goal_shift=(0.01, 0.005, -0.005),
+SMALL = TrajOptProblem(T=0.15, n_intervals=3, dt=0.05, goal_shift=(0.01, 0.005, -0.005),
                        goal_angles=(0.0, 0.05, 0.0))
 
 

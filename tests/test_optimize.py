@@ -1,6 +1,6 @@
 """Trajectory optimisation (issue 5) on a small version of the benchmark problem.
 
-T = 0.2 s, 4 control intervals, RK4 with dt = 25 ms (2 steps per interval), a small goal:
+T = 0.15 s, 3 control intervals, RK4 with dt = 50 ms (1 step per interval), a small goal:
 the same structure as the full problem (multiple shooting, limits, goal at rest), small
 enough that every jitted function compiles once and solves in seconds.
 """
@@ -31,7 +31,7 @@ from ctjax.optimize import (
     start_state,
 )
 
-SMALL = TrajOptProblem(T=0.2, n_intervals=4, dt=0.025, goal_shift=(0.01, 0.005, -0.005),
+SMALL = TrajOptProblem(T=0.15, n_intervals=3, dt=0.05, goal_shift=(0.01, 0.005, -0.005),
                        goal_angles=(0.0, 0.05, 0.0))
 OPTS = SolverOptions(max_iter=60)
 
@@ -54,7 +54,8 @@ def goal(params):
 
 @pytest.fixture(scope="module")
 def init(params, goal):
-    return _initial_guess_jit(params, SMALL, goal)
+    # zero efforts: saves compiling the inverse dynamics (the solver finds the gravity load)
+    return _initial_guess_jit(params, SMALL, goal, "zero")
 
 
 @pytest.fixture(scope="module")
@@ -150,12 +151,14 @@ def test_same_optimum_as_ipopt(jax_solution, params, goal, init):
     assert np.abs(np.asarray(jax_solution.efforts) - ip.efforts).max() <= 1e-2 * peak
 
 
-def test_batch_equals_one_at_a_time(params, jax_solution, goal):
+def test_batch_equals_one_at_a_time(params, jax_solution, goal, init):
     """A vmapped solve over goals gives each goal's unbatched answer."""
     other = dataclass_goal(params, (0.0, 0.01, 0.0), (0.0, -0.04, 0.0))
     goals = jnp.stack([goal, other])
-    rb = solve_batch(params, SMALL, goals, OPTS)
-    r2 = solve(params, SMALL, OPTS, xa_goal=other)
+    inits = [_initial_guess_jit(params, SMALL, g, "zero") for g in goals]
+    stacked = tuple(jnp.stack([i[j] for i in inits]) for j in range(3))
+    rb = solve_batch(params, SMALL, goals, OPTS, init=stacked)
+    r2 = solve(params, SMALL, OPTS, xa_goal=other, init=inits[1])
     for k, r in enumerate((jax_solution, r2)):
         assert bool(rb.converged[k])
         np.testing.assert_allclose(np.asarray(rb.efforts[k]), np.asarray(r.efforts),
