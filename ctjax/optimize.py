@@ -17,25 +17,33 @@ The piecewise-linear square is integrated exactly: ``h/3 (a² + ab + b²)`` per 
 interval; the states at the interior nodes ``x_1 … x_{N-1}`` (12 each) are decision
 variables beside the controls, ``x_0`` (start) and ``x_N = [Xa_goal, 0]`` (goal at rest)
 are fixed, and the continuity residuals ``c_k = Φ(x_k, u_k, u_{k+1}) − x_{k+1}`` are
-equality constraints.  Why: the open-loop robot falls under gravity (an unstable
-equilibrium-free system), so the sensitivity of the final state to early efforts grows
-exponentially with the horizon; single shooting over 1 s multiplies those growth factors
-into one ill-conditioned map.  With multiple shooting each ``Φ`` covers only
-``T / n_intervals`` (20 ms by default), its Jacobian stays of order one, and the
+equality constraints.  Why: the open-loop robot is unstable under gravity (a
+deviation from a held pose grows exponentially), so the sensitivity of the final state
+to early efforts grows exponentially with the horizon; single shooting over 1 s
+multiplies those growth factors into one ill-conditioned map.  With multiple shooting
+each ``Φ`` covers only ``T / n_intervals`` (20 ms by default), its Jacobian stays of
+order one, and the
 segments are independent given their start states, so they are rolled out in parallel
 (``vmap`` over segments, a short ``scan`` inside each) instead of one long sequential
 scan.
 
-**Optimiser: augmented Lagrangian with Levenberg–Marquardt (Gauss–Newton) inner steps.**
-The merit ``φ = E + λᵀc + ρ/2 |c|² + 1/(2ρ) Σ (max(0, μ + ρg)² − μ²)`` (``g ≤ 0`` the
-limits, linear in the node states) has the exact gradient ``2Hu + Cᵀ(λ + ρc) +
-Gᵀ max(0, μ + ρg)`` and the Gauss–Newton Hessian ``2H + ρCᵀC + ρG_AᵀG_A`` (``H`` the
-exact quadratic form of ``E``, ``C = ∂c/∂z`` assembled from the 12×24 segment Jacobians
-by forward-mode autodiff through the rollout).  Each iteration takes one damped step
-(accepted when the merit drops), and when the merit's gradient is small the
-multipliers are updated (``λ += ρc``, ``μ = max(0, μ + ρg)``) and ``ρ`` grows when the
-violation did not shrink enough.  Everything is one ``jax.jit``-compiled
-``lax.while_loop`` with a fixed-size history, so it ``vmap``s over a batch of goals.
+**Optimiser: Gauss–Newton SQP (constrained Gauss–Newton, Bock's method).**  The cost
+``E = uᵀHu`` is an exact quadratic, so its Hessian ``2H`` is the Gauss–Newton Hessian;
+the continuity constraints are linearised through the rollout (``C = ∂c/∂z`` assembled
+from the 12×24 segment Jacobians, forward-mode autodiff through the RK4 steps and the
+implicit-function derivatives of forward kinematics), and each iteration solves the
+dense KKT system ``[2H + ρG_AᵀG_A, Cᵀ; C, 0] [dz; λ] = −[∇E + …; c]`` for the step and
+the continuity multipliers.  The limits ``g(z) = Gz − h ≤ 0`` (linear in the node
+states) enter as augmented-Lagrangian terms ``1/(2ρ) Σ (max(0, μ + ρg)² − μ²)`` with a
+first-order update of ``μ``.  Globalisation: backtracking on the ℓ1 merit
+``E + ν|c|₁`` (``ν`` ≥ twice the largest multiplier).  The curvature of the constraints
+weighted by the multipliers is left out, so convergence is fast-linear rather than
+quadratic; on these problems the violation falls by one to two orders per iteration.
+Why not single shooting, or a penalty method: see above for conditioning; an
+augmented Lagrangian with Levenberg–Marquardt inner steps was tried first and needed
+penalties of order 1e6 × the cost curvature (efforts move the state little over one
+segment), converging slowly.  Everything is one ``jax.jit``-compiled ``lax.while_loop``
+with a fixed-size history, so it ``vmap``s over a batch of goals.
 
 Units: SI throughout (rad, m, s, N·m, N).
 """
@@ -132,12 +140,15 @@ class TrajOptProblem:
 
 @dataclasses.dataclass(frozen=True)
 class SolverOptions:
-    """Options of the augmented-Lagrangian / Levenberg–Marquardt solver.
+    """Options of the Gauss–Newton SQP solver.
 
-    ``tol_violation``: max-norm of the continuity residuals and limit violations at the
+    ``tol_violation``: max-norm of the continuity residuals and limit excesses at the
     solution (state units: rad, m, rad/s, m/s); ``tol_stationarity``: max-norm of the
-    Lagrangian's gradient relative to ``1 + |∇E|``; ``max_iter``: LM steps (history
-    length); ``rho0``: first penalty relative to the cost Hessian's scale.
+    Lagrangian's gradient relative to ``1 + |∇E|``; ``tol_step``: or a step below this
+    (relative to ``1 + |z|``); ``max_iter``: iterations (history length); ``rho0``:
+    penalty of the limit rows relative to the cost Hessian's scale; ``damping0``:
+    regularisation of the KKT matrix's primal block (relative); ``progress``: print one
+    line per iteration.
     """
 
     max_iter: int = 60

@@ -21,6 +21,7 @@ from ctjax.optimize import (
     TrajOptError,
     TrajOptProblem,
     _index,
+    _linearize,
     _initial_guess_jit,
     check_goal,
     effort_cost,
@@ -77,23 +78,35 @@ def test_effort_cost_is_exact_integral():
 
 
 def test_merit_gradient_matches_finite_differences(params, goal, init):
-    """Reverse-mode gradient of the merit (through the segment rollouts) vs central FD."""
+    """The solver's gradient of the merit ``E + λᵀc + ρ/2 |c|²`` in the controls and node
+    states (``2Hu + Cᵀ(λ + ρc)``, ``C`` by forward-mode autodiff through the RK4 rollout
+    and the implicit-function derivatives of forward kinematics) vs central differences."""
     eff, nodes, xp = init
     z = jnp.concatenate([eff.reshape(-1), nodes[1:-1].reshape(-1)])
     n = SMALL.n_intervals
     rng = np.random.default_rng(2)
     lam = jnp.asarray(rng.normal(size=12 * n))
     mu = jnp.zeros(4 * 3 * (n - 1))
+    rho = 1e3
     x0 = start_state(params, SMALL)
     xg = jnp.concatenate([goal, jnp.zeros(6)])
-    f = jax.jit(jax.value_and_grad(
-        lambda z_: merit(params, SMALL, x0, xg, z_, xp[:-1], lam, mu, 1e3)))
-    _, g = f(z)
+    lin = jax.jit(lambda z_: _linearize(params, SMALL, x0, xg, z_, xp[:-1]))
+    c, C, ok, _ = lin(z)
+    assert bool(ok)
+    H = jnp.asarray(effort_hessian(SMALL))
+    nu = _index(SMALL).nu
+    g = jnp.concatenate([2 * H @ z[:nu], jnp.zeros(z.size - nu)]) + C.T @ (lam + rho * c)
+    f = jax.jit(lambda z_: merit(params, SMALL, x0, xg, z_, xp[:-1], lam, mu, rho))
     h = 1e-6
     for _ in range(3):
         d = jnp.asarray(rng.normal(size=_index(SMALL).nz))
-        fd = (f(z + h * d)[0] - f(z - h * d)[0]) / (2 * h)
+        fd = (f(z + h * d) - f(z - h * d)) / (2 * h)
         assert abs(float(g @ d) - float(fd)) <= FD_REL * (1 + abs(float(fd)))
+    # and the cost alone in the controls: E = uᵀHu, exact integral, gradient 2Hu
+    du = jnp.asarray(rng.normal(size=nu))
+    fd = (effort_cost(SMALL, (z[:nu] + h * du).reshape(-1, 6))
+          - effort_cost(SMALL, (z[:nu] - h * du).reshape(-1, 6))) / (2 * h)
+    assert abs(float(2 * H @ z[:nu] @ du) - float(fd)) <= FD_REL * (1 + abs(float(fd)))
 
 
 def test_casadi_model_matches_ctjax(params):
