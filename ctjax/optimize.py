@@ -466,10 +466,9 @@ class _State(NamedTuple):
     C: jax.Array           # (12N, nz) its Jacobian
     ok: jax.Array
     dz: jax.Array          # Gauss–Newton step from z
+    z_unused: jax.Array
     pred: jax.Array        # predicted merit decrease along dz
     phi: jax.Array         # ℓ1 merit at z
-    f_cur: jax.Array       # cost (with the limit terms) at z
-    v_cur: jax.Array       # violation at z
     lam: jax.Array         # continuity multipliers (12N,)
     mu: jax.Array          # limit multipliers
     nu: jax.Array          # ℓ1 penalty weight
@@ -543,8 +542,7 @@ def _solve_core(params, problem, opts, xa_goal, init):
 
     nan = jnp.full(opts.max_iter, jnp.nan)
     st = _State(z0, xp_nodes0[:-1], jnp.zeros(nc), jnp.zeros((nc, nz)), jnp.array(False),
-                jnp.zeros(nz), jnp.array(0.0), jnp.array(jnp.inf), jnp.array(jnp.inf),
-                jnp.array(jnp.inf), jnp.zeros(nc),
+                jnp.zeros(nz), z0, jnp.array(0.0), jnp.array(jnp.inf), jnp.zeros(nc),
                 jnp.zeros(G.shape[0]), jnp.array(0.0), jnp.array(1.0), jnp.array(0),
                 jnp.array(False), History(nan, nan, nan, nan, nan, nan))
 
@@ -556,15 +554,9 @@ def _solve_core(params, problem, opts, xa_goal, init):
         z_try = s.z + s.alpha * s.dz
         c_t, C_t, ok_t, xp_t = _linearize(params, problem, x_start, x_goal, z_try, s.xp)
         phi_t = merit_l1(z_try, c_t, s.mu, s.nu)
-        f_t, _, _, g_t = cost_terms(z_try, s.mu)
-        v_t = violation(c_t, g_t)
-        # Armijo on the ℓ1 merit (directional derivative bounded by -pred), or, since the
-        # ℓ1 merit rejects good full steps near the solution (Maratos effect), a
-        # sufficient decrease of the violation or of the cost (a memory-less filter)
-        armijo = phi_t <= s.phi - 1e-4 * s.alpha * s.pred
-        filt = (v_t <= (1 - 1e-4) * s.v_cur) | ((f_t <= s.f_cur - 1e-4 * v_t)
-                                                & (v_t <= 10.0 * s.v_cur + 1e-12))
-        accept = first | (jnp.isfinite(phi_t) & ok_t & (armijo | filt))
+        # Armijo on the ℓ1 merit (directional derivative bounded by -pred)
+        accept = first | (jnp.isfinite(phi_t) & ok_t
+                          & (phi_t <= s.phi - 1e-4 * s.alpha * s.pred))
         sel = lambda a, b: jnp.where(accept, a, b)
         z, c, C, ok, xp = (sel(z_try, s.z), sel(c_t, s.c), sel(C_t, s.C), sel(ok_t, s.ok),
                            sel(xp_t, s.xp))
@@ -587,15 +579,14 @@ def _solve_core(params, problem, opts, xa_goal, init):
         nu = jnp.maximum(s.nu, 2.0 * jnp.max(jnp.abs(lam_new)))
         phi = merit_l1(z, c, mu, nu)
         # predicted decrease of the ℓ1 merit along dz (positive for a descent step)
-        pred = jnp.maximum(-(grad @ dz_new) + nu * jnp.sum(jnp.abs(c)), 0.0)
+        pred = -(grad @ dz_new) + nu * jnp.sum(jnp.abs(c)) - 0.0 * val
+        pred = jnp.maximum(pred, 0.0)
         alpha = jnp.where(accept, 1.0, s.alpha * 0.3)
         dz = jnp.where(accept, dz_new, s.dz)
         lam = jnp.where(accept, lam_new, s.lam)
         pred = jnp.where(accept, pred, s.pred)
         phi = jnp.where(accept, phi, s.phi)
         nu = jnp.where(accept, nu, s.nu)
-        val = jnp.where(accept, val, s.f_cur)
-        viol = jnp.where(accept, viol, s.v_cur)
         i = s.k
         h = s.hist
         if opts.progress:
@@ -606,8 +597,8 @@ def _solve_core(params, problem, opts, xa_goal, init):
         hist = History(h.cost.at[i].set(z[:nU] @ Hm @ z[:nU]), h.violation.at[i].set(viol),
                        h.grad_norm.at[i].set(stat), h.step.at[i].set(step),
                        h.alpha.at[i].set(s.alpha), h.merit.at[i].set(phi))
-        return _State(z, xp, c, C, ok, dz, pred, phi, val, viol, lam, mu, nu, alpha, s.k + 1,
-                      done, hist)
+        return _State(z, xp, c, C, ok, dz, z, pred, phi, lam, mu, nu, alpha, s.k + 1, done,
+                      hist)
 
     s = jax.lax.while_loop(cond, body, st)
     U, Xi = _unpack(problem, s.z)
