@@ -60,6 +60,17 @@ from ctjax.kinematics import (
     singularity_measure,
     split_jacobian,
 )
+
+# trajectory optimisation (issue 5)
+from ctjax.optimize import (
+    SolverOptions,
+    TrajOptError,
+    TrajOptProblem,
+    TrajOptResult,
+    check_goal,
+    solve,
+    solve_batch,
+)
 from ctjax.params import Params, ParamsError, ParamsWarning, stack_params
 from ctjax.trajectories import PATHS
 from ctjax.virtual_work import (
@@ -132,3 +143,5 @@ __all__ += [  # simulation
     "simulate", "state_derivative",
 ]
 __all__ += ["bridges"]  # engine bridges (issue 3)
+__all__ += ["TrajOptProblem", "SolverOptions", "TrajOptResult", "TrajOptError", "check_goal",
+            "solve", "solve_batch"]  # trajectory optimisation (issue 5)
