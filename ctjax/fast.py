@@ -1,0 +1,785 @@
+"""Fast path: structured, closed-form kinematics and dynamics of the CT-3RPRS.
+
+Drop-in replacements, with the same signatures and meaning, for
+
+* :func:`ctjax.kinematics.forward_kinematics` → :func:`forward_kinematics`,
+* :func:`ctjax.virtual_work.forward_dynamics` / ``reduced_model_fast`` →
+  :func:`forward_dynamics` / :func:`reduced_model_fast`,
+* :func:`ctjax.simulation.state_derivative` / ``rk4_step`` → :func:`state_derivative` /
+  :func:`rk4_step`,
+* :func:`ctjax.inverse_dynamics.inverse_dynamics` → :func:`inverse_dynamics`.
+
+The readable modules stay the reference (the paper's Eq. 30–36 and 40 as written);
+``tests/test_fast.py`` checks that this module agrees with them to round-off, values
+and gradients.  Conventions are ``shared/MODEL.md``'s.
+
+Why it is fast (what the profile of the reference showed, and what this does instead):
+
+* The reference builds every frame from 4×4 matmul chains and forms ``A = ∂f/∂q`` and
+  the body Jacobians by ``vmap``-ed JVPs through them: ~150 tiny ``dot`` ops and ~330
+  fusions per evaluation, plus LAPACK ``getrf``/``trsm`` on 18×18 matrices.  Under a
+  batch ``vmap`` each tiny ``dot`` becomes a slow batched matmul.  Here every frame is
+  written in closed form (products of sines and cosines, no matmuls), vectors are
+  tuples of three arrays, and the three legs are one computation along a trailing
+  axis of size 3, so XLA sees long chains of element-wise ops that fuse into a few
+  loops vectorised over the batch.
+* Velocities are handled in twist coordinates (``v, ω`` of P and Q, link-angle rates,
+  actuator rates), where the loop-closure Jacobian is explicit: per leg, the tip
+  moves with ``v + ω × r`` and turns about its hinge axis.  Projecting each leg's three
+  equations on the hinge axis ``z`` and the link axis ``y`` (both orthogonal to the
+  link-angle column ``−l x``) removes the link angles, leaving one 6×6 system per half
+  (rows: the Plücker lines ``[h, r × h]``, i.e. the constraint wrenches); the link
+  rates then follow leg by leg.  ``J_p`` is block-triangular (lower half, then upper),
+  so the 18×18 LU becomes two 6×6 eliminations with partial pivoting, unrolled.
+* ``M̃`` and the bias come from the body velocities along the six columns of ``N``
+  (closed-form linear maps of the twist), and one JVP in time of those maps (the
+  velocity-product terms ``Ṅ Ẋa``); the 24×24 ``M`` is never formed.  The 6×6 solve
+  with ``M̃`` is an unrolled Cholesky factorisation (``M̃`` is symmetric positive
+  definite).
+* Forward kinematics is Newton's method exactly as in the reference (the same
+  iterates: the Jacobian in Euler coordinates is the twist Jacobian times the
+  Euler-rate map, inverted in closed form), solved by the structured elimination.
+  Derivatives still come from the implicit function theorem (``jax.custom_jvp``).
+
+Layout: every function is unbatched; ``jax.vmap`` it.  float64 throughout.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from ctjax.dynamics import ReducedModel
+from ctjax.geometry import LEG_ANGLES, home_configuration
+from ctjax.kinematics import _MAX_ITER, ACCEPT_TOL, NEWTON_TOL, KinematicsSolution
+from ctjax.params import Params
+
+__all__ = [
+    "forward_kinematics", "forward_dynamics", "reduced_model_fast", "state_derivative",
+    "rk4_step", "inverse_dynamics", "loop_residual",
+]
+
+_CG = np.cos(np.array(LEG_ANGLES))  # leg angle cosines / sines, (3,) (MODEL.md)
+_SG = np.sin(np.array(LEG_ANGLES))
+
+
+# ------------------------------------------------------- tuple-vector algebra
+# A vector is a tuple (x, y, z) of arrays of one broadcastable shape (e.g. () for a
+# body, (3,) for the three legs); a rotation is the tuple of its three columns.
+def _add(*vs):
+    return tuple(sum(c) for c in zip(*vs, strict=True))
+
+
+def _sub(a, b):
+    return (a[0] - b[0], a[1] - b[1], a[2] - b[2])
+
+
+def _mul(s, v):
+    return (s * v[0], s * v[1], s * v[2])
+
+
+def _dot(a, b):
+    return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
+
+
+def _cross(a, b):
+    return (a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0])
+
+
+def _rot(R, v):
+    """``R v`` for R given by its columns."""
+    return _add(_mul(v[0], R[0]), _mul(v[1], R[1]), _mul(v[2], R[2]))
+
+
+def _rot_t(R, v):
+    """``Rᵀ v``: the components of world ``v`` in R's axes."""
+    return (_dot(R[0], v), _dot(R[1], v), _dot(R[2], v))
+
+
+def _v3(x):
+    return (x[..., 0], x[..., 1], x[..., 2])
+
+
+def _euler_columns(psi, theta, phi):
+    """Columns of ``Rz(phi) Ry(theta) Rx(psi)`` (Eq. 2), in closed form."""
+    cf, sf, ct, st, cp, sp = (jnp.cos(phi), jnp.sin(phi), jnp.cos(theta), jnp.sin(theta),
+                              jnp.cos(psi), jnp.sin(psi))
+    return ((cf * ct, sf * ct, -st),
+            (cf * st * sp - sf * cp, sf * st * sp + cf * cp, ct * sp),
+            (cf * st * cp + sf * sp, sf * st * cp - cf * sp, ct * cp))
+
+
+def _euler_rates(angles, w):
+    """Euler-angle rates ``[ψ̇, θ̇, φ̇]`` from the world angular velocity ``w`` (V3).
+
+    ``ω = φ̇ e_z + θ̇ Rz(φ) e_y + ψ̇ Rz(φ) Ry(θ) e_x`` inverted in closed form
+    (singular only at ``θ = ±π/2``, far outside this robot's workspace).
+    """
+    _, theta, phi = angles
+    cf, sf, ct, st = jnp.cos(phi), jnp.sin(phi), jnp.cos(theta), jnp.sin(theta)
+    psi_d = (cf * w[0] + sf * w[1]) / ct
+    return jnp.stack([psi_d, -sf * w[0] + cf * w[1], w[2] + st * psi_d])
+
+
+# ------------------------------------------------------------------ geometry
+class _Cfg(NamedTuple):
+    """A configuration with rotations as matrices (so twists can be its tangents)."""
+
+    pQ: tuple
+    RQ: tuple
+    pP: tuple
+    RP: tuple
+    au: jax.Array
+    ad: jax.Array
+    beta: jax.Array
+    b: jax.Array
+
+
+def _cfg(q: jax.Array) -> _Cfg:
+    return _Cfg(_v3(q[0:3]), _euler_columns(q[3], q[4], q[5]), _v3(q[6:9]),
+                _euler_columns(q[9], q[10], q[11]), q[12:15], q[15:18], q[18:21], q[21:24])
+
+
+def _cfg_dot(cfg: _Cfg, u) -> _Cfg:
+    """Tangent of the configuration along the twist ``u`` (Ṙ = [ω]× R, column-wise)."""
+    vQ, wQ, vP, wP, dau, dad, dbeta, db = u
+    return _Cfg(vQ, tuple(_cross(wQ, c) for c in cfg.RQ), vP,
+                tuple(_cross(wP, c) for c in cfg.RP), dau, dad, dbeta, db)
+
+
+class _Leg(NamedTuple):
+    """One link of each leg (upper or lower), world frame, arrays over the 3 legs."""
+
+    o: tuple    # hinge position relative to P's origin
+    x: tuple    # link axes (columns of its rotation): x, y = along the link, z = hinge
+    y: tuple
+    z: tuple
+    r: tuple    # tip relative to P's origin
+    com: tuple  # COM relative to P's origin
+
+
+class _Geo(NamedTuple):
+    pQ: tuple
+    RQ: tuple
+    pP: tuple
+    RP: tuple
+    ex: tuple   # leg frames Ry(gamma_i) in the world: x, z (the rail) axes
+    ez: tuple
+    cb: jax.Array
+    sb: jax.Array
+    up: _Leg
+    lo: _Leg
+    s: tuple    # platform joints C_i relative to Q's origin
+
+
+def _link(params, ex, ey, ez, cb, sb, b, angle, length, d_com, sign):
+    """Link frame ``H_P Ry(γ) DH(β ± π/2, b, −h_r, −π/2) Rz(angle)`` in closed form.
+
+    In the leg frame (``sign`` = +1 lower, −1 upper), with ``β`` the actuator angle:
+    hinge ``[s h_r sβ, −s h_r cβ, b]``, link axes ``x = [−s ca sβ, s ca cβ, −sa]``,
+    ``y = [s sa sβ, −s sa cβ, −ca]``, ``z = [−s cβ, −s sβ, 0]`` (Eq. 4, 6).
+    """
+    ca, sa = jnp.cos(angle), jnp.sin(angle)
+
+    def world(v):
+        return _add(_mul(v[0], ex), _mul(v[1], ey), _mul(v[2], ez))
+
+    h = params.h_r
+    o = world((sign * h * sb, -sign * h * cb, b))
+    x = world((-sign * ca * sb, sign * ca * cb, -sa))
+    y = world((sign * sa * sb, -sign * sa * cb, -ca))
+    z = world((-sign * cb, -sign * sb, 0.0))
+    return _Leg(o, x, y, z, _add(o, _mul(length, y)), _add(o, _mul(d_com, y)))
+
+
+def _geometry(params: Params, c: _Cfg) -> _Geo:
+    cg, sg = jnp.asarray(_CG), jnp.asarray(_SG)
+    RP = c.RP
+    ex = _sub(_mul(cg, RP[0]), _mul(sg, RP[2]))  # R_P Ry(γ) e_x
+    ey = tuple(jnp.broadcast_to(a, (3,)) for a in RP[1])
+    ez = _add(_mul(sg, RP[0]), _mul(cg, RP[2]))  # rail axis
+    cb, sb = jnp.cos(c.beta), jnp.sin(c.beta)
+    up = _link(params, ex, ey, ez, cb, sb, c.b, c.au, params.l_u, params.d_CLu, -1.0)
+    lo = _link(params, ex, ey, ez, cb, sb, c.b, c.ad, params.l_d, params.d_CLd, 1.0)
+    # C_i − Q = R_Q Ry(γ) [0, −h_s, r_Q] (Eq. 3)
+    s = _add(_mul(sg * params.r_Q, c.RQ[0]), _mul(-params.h_s, c.RQ[1]),
+             _mul(cg * params.r_Q, c.RQ[2]))
+    return _Geo(c.pQ, c.RQ, c.pP, RP, ex, ez, cb, sb, up, lo, s)
+
+
+def _base_points(params: Params):
+    """``A_i = Ry(γ_i) [0, h_s, r_o]`` (Eq. 1), V3 over legs."""
+    cg, sg = jnp.asarray(_CG), jnp.asarray(_SG)
+    return (sg * params.r_o, jnp.broadcast_to(params.h_s, (3,)), cg * params.r_o)
+
+
+def _residuals(params: Params, g: _Geo):
+    """Loop constraints (Eq. 9): ``tip(Ld_i) − A_i`` and ``tip(Lu_i) − C_i`` (V3 over legs)."""
+    lo = _sub(_add(g.pP, g.lo.r), _base_points(params))
+    up = _sub(_add(g.pP, g.up.r), _add(g.pQ, g.s))
+    return lo, up
+
+
+def _stack18(lo, up):
+    """Residual V3s → the 18-vector in MODEL.md order (legs 1–3 lower, then upper)."""
+    return jnp.concatenate([jnp.stack(lo, -1).reshape(9), jnp.stack(up, -1).reshape(9)])
+
+
+def loop_residual(params: Params, q: jax.Array) -> jax.Array:
+    """The 18 loop-closure constraints ``f(q)`` (m), closed form; equals
+    :func:`ctjax.geometry.constraint_residual` to round-off."""
+    return _stack18(*_residuals(params, _geometry(params, _cfg(q))))
+
+
+# ---------------------------------------------------------- small dense solves
+def _lu(K):
+    """LU with partial pivoting of a small matrix given as a list of rows of arrays.
+
+    Unrolled: pivoting is a sequence of masked row swaps, so everything stays
+    element-wise (no LAPACK call, vectorises over a vmapped batch).  Returns
+    ``(LU, swaps)`` in LAPACK's packed convention.
+    """
+    n = len(K)
+    A = [list(row) for row in K]
+    swaps = []
+    for k in range(n):
+        for j in range(k + 1, n):
+            m = jnp.abs(A[j][k]) > jnp.abs(A[k][k])
+            A[k], A[j] = ([jnp.where(m, a, c) for a, c in zip(A[j], A[k], strict=True)],
+                          [jnp.where(m, c, a) for a, c in zip(A[j], A[k], strict=True)])
+            swaps.append((k, j, m))
+        inv = 1.0 / A[k][k]
+        for j in range(k + 1, n):
+            f = A[j][k] * inv
+            A[j][k] = f
+            for c in range(k + 1, n):
+                A[j][c] = A[j][c] - f * A[k][c]
+    return A, swaps
+
+
+def _lu_solve(fac, b):
+    """Solve ``K x = b`` (b a list of arrays, any broadcastable shapes)."""
+    A, swaps = fac
+    n = len(A)
+    b = list(b)
+    for k, j, m in swaps:
+        b[k], b[j] = jnp.where(m, b[j], b[k]), jnp.where(m, b[k], b[j])
+    for i in range(n):
+        for c in range(i):
+            b[i] = b[i] - A[i][c] * b[c]
+    for i in reversed(range(n)):
+        for c in range(i + 1, n):
+            b[i] = b[i] - A[i][c] * b[c]
+        b[i] = b[i] / A[i][i]
+    return b
+
+
+def _lu_solve_t(fac, b):
+    """Solve ``Kᵀ x = b``: ``Kᵀ = Uᵀ Lᵀ P``."""
+    A, swaps = fac
+    n = len(A)
+    b = list(b)
+    for i in range(n):
+        for c in range(i):
+            b[i] = b[i] - A[c][i] * b[c]
+        b[i] = b[i] / A[i][i]
+    for i in reversed(range(n)):
+        for c in range(i + 1, n):
+            b[i] = b[i] - A[c][i] * b[c]
+    for k, j, m in reversed(swaps):
+        b[k], b[j] = jnp.where(m, b[j], b[k]), jnp.where(m, b[k], b[j])
+    return b
+
+
+def _cholesky_solve(M, b):
+    """Solve ``M x = b`` for a small symmetric positive definite M (list of rows)."""
+    n = len(M)
+    L = [[None] * n for _ in range(n)]
+    for j in range(n):
+        d = M[j][j] - sum(L[j][k] * L[j][k] for k in range(j))
+        L[j][j] = jnp.sqrt(d)
+        inv = 1.0 / L[j][j]
+        for i in range(j + 1, n):
+            L[i][j] = (M[i][j] - sum(L[i][k] * L[j][k] for k in range(j))) * inv
+    y = list(b)
+    for i in range(n):
+        y[i] = (y[i] - sum(L[i][k] * y[k] for k in range(i))) / L[i][i]
+    for i in reversed(range(n)):
+        y[i] = (y[i] - sum(L[k][i] * y[k] for k in range(i + 1, n))) / L[i][i]
+    return y
+
+
+# ----------------------------------------------------- loop-closure velocity
+def _wrench_rows(leg: _Leg, arm):
+    """Rows ``[h, arm × h]`` for ``h`` = hinge axis z and link axis y of each leg.
+
+    ``h · (v + ω × arm) = [h, arm × h] · [v, ω]``; both ``h`` are orthogonal to the
+    link-angle column ``−l x`` of the leg's 3 equations, so these 6 rows (2 per leg)
+    carry the whole constraint on the twist.  Row order: leg 1 z, leg 1 y, leg 2 z, …
+    """
+    rows = []
+    for i in range(3):
+        for h in (leg.z, leg.y):
+            hi = tuple(c[i] for c in h)
+            ai = tuple(c[i] for c in arm)
+            rows.append(list(hi) + list(_cross(ai, hi)))
+    return rows
+
+
+def _project(leg: _Leg, w):
+    """``[z_1·w_1, y_1·w_1, z_2·w_2, …]``: the right-hand side matching :func:`_wrench_rows`."""
+    pz, py = _dot(leg.z, w), _dot(leg.y, w)
+    out = []
+    for i in range(3):
+        out += [pz[..., i], py[..., i]]
+    return out
+
+
+def _twist(sol):
+    return (tuple(sol[0:3]), tuple(sol[3:6]))
+
+
+def _expand(v):
+    """A body V3 (shape ()) against leg arrays (3,): add the leg axis."""
+    return tuple(jnp.expand_dims(c, -1) for c in v)
+
+
+class _Factors(NamedTuple):
+    lo: tuple
+    up: tuple
+
+
+def _factor(g: _Geo) -> _Factors:
+    return _Factors(_lu(_wrench_rows(g.lo, g.lo.r)), _lu(_wrench_rows(g.up, g.s)))
+
+
+def _passive_rates(params: Params, g: _Geo, fac: _Factors, dbeta, db, e_lo, e_up):
+    """Passive twist making the loop-closure rate zero: ``C_p u_p = −(C_a Ẋa + e)``.
+
+    ``dbeta, db`` (3,) actuator rates, ``e_lo, e_up`` extra constraint rates (V3 over
+    legs: a residual for a Newton step, a parameter tangent, or the velocity-product
+    term for accelerations).  Returns ``u = (vQ, wQ, vP, wP, dau, dad, dbeta, db)``.
+    """
+    # lower half: tip(Ld) − A, unknowns v_P, ω_P, ȧd
+    k_lo = _add(_mul(dbeta, _cross(g.ez, g.lo.r)), _mul(db, g.ez), e_lo)
+    vP, wP = _twist(_lu_solve(fac.lo, [-c for c in _project(g.lo, k_lo)]))
+    tip = _add(k_lo, _expand(vP), _cross(_expand(wP), g.lo.r))
+    dad = _dot(g.lo.x, tip) / params.l_d       # tip moves by −l_d x ȧd
+    # upper half: tip(Lu) − C, unknowns v_Q, ω_Q, ȧu (P's twist now known)
+    k_up = _add(_expand(vP), _cross(_expand(wP), g.up.r), _mul(dbeta, _cross(g.ez, g.up.r)),
+                _mul(db, g.ez), e_up)
+    vQ, wQ = _twist(_lu_solve(fac.up, _project(g.up, k_up)))
+    dau = _dot(g.up.x, _sub(k_up, _add(_expand(vQ), _cross(_expand(wQ), g.s)))) / params.l_u
+    return (vQ, wQ, vP, wP, dau, dad, dbeta, db)
+
+
+def _constraint_rate(params: Params, g: _Geo, u):
+    """``ḟ = C(q) u`` (V3 over legs, lower and upper) for a twist ``u``."""
+    vQ, wQ, vP, wP, dau, dad, dbeta, db = u
+    vP, wP, vQ, wQ = _expand(vP), _expand(wP), _expand(vQ), _expand(wQ)
+
+    def tip(leg, da, length):  # the tip turns by −l x per unit link-angle rate
+        return _add(vP, _cross(wP, leg.r), _mul(dbeta, _cross(g.ez, leg.r)), _mul(db, g.ez),
+                    _mul(-length * da, leg.x))
+
+    return (tip(g.lo, dad, params.l_d),
+            _sub(tip(g.up, dau, params.l_u), _add(vQ, _cross(wQ, g.s))))
+
+
+# ---------------------------------------------------------- body kinematics
+_BODIES = ("Q", "BA", "RA", "SA", "Lu", "Ld")
+
+
+def _body_rotations(g: _Geo):
+    """Columns of each body's rotation (MODEL.md body table); legs along the last axis."""
+    ey = tuple(jnp.broadcast_to(c, (3,)) for c in g.RP[1])
+    xs = _add(_mul(g.cb, g.ex), _mul(g.sb, ey))     # (L Rz(β)) columns
+    ys = _sub(_mul(g.cb, ey), _mul(g.sb, g.ex))
+    R_act = (xs, ys, g.ez)
+    return {"Q": g.RQ, "BA": g.RP, "RA": R_act, "SA": R_act,
+            "Lu": (g.up.x, g.up.y, g.up.z), "Ld": (g.lo.x, g.lo.y, g.lo.z)}
+
+
+def _all_body_velocities(params: Params, g: _Geo, b, u):
+    """World COM velocity and angular velocity of every body for the twist ``u``.
+
+    A dict over ``_BODIES`` of ``(v, ω)`` V3s; the per-leg bodies have a leg axis.
+    """
+    vQ, wQ, vP, wP, dau, dad, dbeta, db = u
+    xvP, xwP = _expand(vP), _expand(wP)
+    w_act = _add(xwP, _mul(dbeta, g.ez))          # RA, SA and the hinges turn with β
+    com_Q = _mul(-params.d_CQ, g.RQ[1])
+    r_RA = _mul(params.r_p + params.d_CRA, g.ez)  # on the rail axis: β does not move it
+    r_SA = _mul(b, g.ez)
+
+    def link(leg, da):
+        w = _add(w_act, _mul(da, leg.z))
+        v = _add(xvP, _cross(w_act, leg.com), _mul(db, g.ez),
+                 _cross(_mul(da, leg.z), _sub(leg.com, leg.o)))
+        return v, w
+
+    return {
+        "Q": (_add(vQ, _cross(wQ, com_Q)), wQ),
+        "BA": (vP, wP),
+        "RA": (_add(xvP, _cross(xwP, r_RA)), w_act),
+        "SA": (_add(xvP, _cross(xwP, r_SA), _mul(db, g.ez)), w_act),
+        "Lu": link(g.up, dau),
+        "Ld": link(g.lo, dad),
+    }
+
+
+def _masses_inertias(params: Params):
+    return {"Q": (params.m_Q, params.I_Q), "BA": (params.m_BA, params.I_BA),
+            "RA": (params.m_RA, params.I_RA), "SA": (params.m_SA, params.I_SA),
+            "Lu": (params.m_u, params.I_Lu), "Ld": (params.m_d, params.I_Ld)}
+
+
+def _imul(I, w):
+    """Local inertia (3, 3) times a body-frame V3."""
+    return tuple(I[i, 0] * w[0] + I[i, 1] * w[1] + I[i, 2] * w[2] for i in range(3))
+
+
+def _total(x):
+    """Sum over the leg axis if there is one (bodies Q, BA have none)."""
+    return jnp.sum(x, axis=-1) if jnp.ndim(x) and x.shape[-1] == 3 else x
+
+
+# ------------------------------------------------------------- the dynamics
+class _State(NamedTuple):
+    cfg: _Cfg
+    geo: _Geo
+    fac: _Factors
+
+
+def _state(params: Params, q: jax.Array) -> _State:
+    cfg = _cfg(q)
+    geo = _geometry(params, cfg)
+    return _State(cfg, geo, _factor(geo))
+
+
+def _zero_legs():
+    z = jnp.zeros(3)
+    return (z, z, z)
+
+
+def _rates(params, st: _State, xad, e_lo=None, e_up=None):
+    e_lo = _zero_legs() if e_lo is None else e_lo
+    e_up = _zero_legs() if e_up is None else e_up
+    return _passive_rates(params, st.geo, st.fac, xad[0:3], xad[3:6], e_lo, e_up)
+
+
+def _time_derivatives(params: Params, st: _State, u):
+    """Velocity-product terms along the twist ``u``: ``(d/dt C) u`` and ``(d/dt V) u``.
+
+    One JVP of the closed-form linear maps in the configuration, along ``q̇``.
+    """
+
+    def maps(cfg):
+        g = _geometry(params, cfg)
+        return _constraint_rate(params, g, u), _all_body_velocities(params, g, cfg.b, u)
+
+    _, (dC, dV) = jax.jvp(maps, (st.cfg,), (_cfg_dot(st.cfg, u),))
+    return dC, dV
+
+
+def _kinematics(params: Params, st: _State, xad, xadd):
+    """Body velocities ``(v, ω)`` and accelerations ``(a, α)`` (world) at ``Ẋa, Ẍa``."""
+    u = _rates(params, st, xad)
+    (dC_lo, dC_up), dV = _time_derivatives(params, st, u)
+    u_dot = _rates(params, st, xadd, dC_lo, dC_up)
+    V = _all_body_velocities(params, st.geo, st.cfg.b, u)
+    A = _all_body_velocities(params, st.geo, st.cfg.b, u_dot)
+    acc = {k: (_add(A[k][0], dV[k][0]), _add(A[k][1], dV[k][1])) for k in _BODIES}
+    return u, V, acc
+
+
+def _wrench_terms(params: Params, st: _State, V, acc):
+    """Per body: ``m (a − g)`` (world) and ``I α + ω × I ω`` (body axes), i.e. −(F, T)."""
+    R = _body_rotations(st.geo)
+    out = {}
+    for k, (m, I) in _masses_inertias(params).items():
+        (v, w), (a, alpha) = V[k], acc[k]
+        f = (m * a[0], m * (a[1] + params.g), m * a[2])
+        wb, ab = _rot_t(R[k], w), _rot_t(R[k], alpha)
+        t = _add(_imul(I, ab), _cross(wb, _imul(I, wb)))
+        out[k] = (f, t)
+    return out
+
+
+def _generalised(params: Params, st: _State, Vs, terms):
+    """``Σ_b v_bᵀ f_b + ω_bᵀ t_b`` for body velocities ``Vs`` (one per direction)."""
+    R = _body_rotations(st.geo)
+    total = 0.0
+    for k in _BODIES:
+        v, w = Vs[k]
+        f, t = terms[k]
+        total = total + _total(_dot(v, f) + _dot(_rot_t(R[k], w), t))
+    return total
+
+
+def _columns(params: Params, st: _State):
+    """Body velocities along the six columns of ``N`` (leading axis 6)."""
+    return jax.vmap(lambda e: _all_body_velocities(
+        params, st.geo, st.cfg.b, _rates(params, st, e)))(jnp.eye(6))
+
+
+def _mass_tilde(params: Params, st: _State, Vn):
+    R = _body_rotations(st.geo)
+    M = 0.0
+    for k, (m, I) in _masses_inertias(params).items():
+        v, w = Vn[k]
+        wb = _rot_t(R[k], w)
+        Iw = _imul(I, wb)
+        # (6, 1, ...) × (1, 6, ...): element-wise outer products, summed over legs
+        vv = sum(a[:, None] * c[None, :] for a, c in zip(v, v, strict=True))
+        ww = sum(a[:, None] * c[None, :] for a, c in zip(wb, Iw, strict=True))
+        M = M + _total(m * vv + ww)
+    return M
+
+
+def reduced_model_fast(params: Params, q: jax.Array, xad: jax.Array) -> ReducedModel:
+    """The reduced model (Eq. 34) ``M̃ Ẍa + bias = F̄`` at a closed ``q`` (24,).
+
+    Same meaning as :func:`ctjax.virtual_work.reduced_model_fast`: ``M_tilde`` (6, 6),
+    ``bias = S̃Ẋa + G̃`` (6,), ``G_tilde`` (6,).
+    """
+    st = _state(params, q)
+    _, V, acc = _kinematics(params, st, xad, jnp.zeros(6))
+    Vn = _columns(params, st)
+    M = _mass_tilde(params, st, Vn)
+    bias = _generalised(params, st, Vn, _wrench_terms(params, st, V, acc))
+    # G̃: the effort at rest (a = 0, ω = α = 0): Σ m v · (0, g, 0)
+    G = sum(_total(m * params.g * Vn[k][0][1]) for k, (m, _) in _masses_inertias(params).items())
+    return ReducedModel(M, bias, G)
+
+
+def _forward_dynamics(params: Params, st: _State, xad, efforts):
+    _, V, acc = _kinematics(params, st, xad, jnp.zeros(6))
+    Vn = _columns(params, st)
+    M = _mass_tilde(params, st, Vn)
+    bias = _generalised(params, st, Vn, _wrench_terms(params, st, V, acc))
+    rhs = efforts - bias
+    x = _cholesky_solve([[M[i, j] for j in range(6)] for i in range(6)],
+                        [rhs[i] for i in range(6)])
+    return jnp.stack(x)
+
+
+def forward_dynamics(params: Params, q: jax.Array, xad: jax.Array, efforts: jax.Array) -> jax.Array:
+    """Actuator accelerations ``Ẍa`` (6,) from a closed ``q`` (24,), ``Ẋa`` (6,) and efforts.
+
+    ``efforts = [T1, T2, T3, F1, F2, F3]`` (N·m, N).  Same as
+    :func:`ctjax.virtual_work.forward_dynamics` (Eq. 36), to round-off.
+    """
+    q, xad, efforts = (jnp.asarray(a, dtype=jnp.float64) for a in (q, xad, efforts))
+    return _forward_dynamics(params, _state(params, q), xad, efforts)
+
+
+# ------------------------------------------------------- forward kinematics
+def _split_pose(z):
+    return _v3(z[0:3]), (z[3], z[4], z[5])
+
+
+def _newton_lower(params: Params, xa, z):
+    """One Newton iteration's pieces for the lower half, ``z = [P pose (6), ad (3)]``."""
+    pP, eP = _split_pose(z)
+    RP = _euler_columns(*eP)
+    cfg = _Cfg(pP, RP, pP, RP, z[6:9], z[6:9], xa[0:3], xa[3:6])
+    g = _geometry(params, cfg)
+    return g, _residuals(params, g)[0]
+
+
+def _newton_upper(params: Params, q_lo, z):
+    """Same for the upper half, ``z = [Q pose (6), au (3)]``, P and ad fixed in ``q_lo``."""
+    pQ, eQ = _split_pose(z)
+    c = _cfg(q_lo)
+    cfg = c._replace(pQ=pQ, RQ=_euler_columns(*eQ), au=z[6:9])
+    g = _geometry(params, cfg)
+    return g, _residuals(params, g)[1]
+
+
+def _solve_lower(params, g: _Geo, fac, k):
+    """``v_P, ω_P, ȧd`` with ``k + v_P + ω_P × r − l_d x ȧd = 0`` on every leg."""
+    vP, wP = _twist(_lu_solve(fac, [-c for c in _project(g.lo, k)]))
+    dad = _dot(g.lo.x, _add(k, _expand(vP), _cross(_expand(wP), g.lo.r))) / params.l_d
+    return vP, wP, dad
+
+
+def _solve_upper(params, g: _Geo, fac, k):
+    """``v_Q, ω_Q, ȧu`` with ``k − l_u x ȧu − (v_Q + ω_Q × s) = 0`` on every leg."""
+    vQ, wQ = _twist(_lu_solve(fac, _project(g.up, k)))
+    dau = _dot(g.up.x, _sub(k, _add(_expand(vQ), _cross(_expand(wQ), g.s)))) / params.l_u
+    return vQ, wQ, dau
+
+
+def _newton(step, residual_of, z0):
+    """Newton with the reference's stopping rule (``ctjax.kinematics._newton``)."""
+
+    def cond(state):
+        _, r, k = state
+        return (k < _MAX_ITER) & (jnp.max(jnp.abs(r)) > NEWTON_TOL) & jnp.all(jnp.isfinite(r))
+
+    def body(state):
+        z, _, k = state
+        z = step(z)
+        return z, residual_of(z), k + 1
+
+    z, _, k = jax.lax.while_loop(cond, body, (z0, residual_of(z0), jnp.array(0)))
+    return z, k
+
+
+def _update(z, v, w, da):
+    e = z[3:6]
+    return jnp.concatenate([z[0:3] + jnp.stack(v), e + _euler_rates(e, w), z[6:9] + da])
+
+
+def _fk_solve(params: Params, xa, guess):
+    q0 = jnp.concatenate([guess, xa])
+
+    def lo_res(z):
+        return jnp.stack(_newton_lower(params, xa, z)[1])
+
+    def lo_step(z):
+        g, r = _newton_lower(params, xa, z)
+        return _update(z, *_solve_lower(params, g, _lu(_wrench_rows(g.lo, g.lo.r)), r))
+
+    z_lo0 = jnp.concatenate([q0[6:12], q0[15:18]])
+    z_lo, k_lo = _newton(lo_step, lo_res, z_lo0)
+    q1 = jnp.concatenate([q0[0:6], z_lo[0:6], q0[12:15], z_lo[6:9], xa])
+
+    def up_res(z):
+        return jnp.stack(_newton_upper(params, q1, z)[1])
+
+    def up_step(z):
+        g, r = _newton_upper(params, q1, z)
+        # residual as the known rate: r − l_u x ȧu − (v_Q + ω_Q × s) = 0 drives r to zero
+        return _update(z, *_solve_upper(params, g, _lu(_wrench_rows(g.up, g.s)), r))
+
+    z_up0 = jnp.concatenate([q1[0:6], q1[12:15]])
+    z_up, k_up = _newton(up_step, up_res, z_up0)
+    q = jnp.concatenate([z_up[0:6], q1[6:12], z_up[6:9], q1[15:24]])
+    return q, jnp.maximum(k_lo, k_up)
+
+
+@jax.custom_jvp
+def _fk_q(params: Params, xa, guess):
+    return _fk_solve(params, xa, guess)[0]
+
+
+def _dq_from_twist(q, u, dxa):
+    vQ, wQ, vP, wP, dau, dad, _, _ = u
+    return jnp.concatenate([jnp.stack(vQ), _euler_rates((q[3], q[4], q[5]), wQ), jnp.stack(vP),
+                            _euler_rates((q[9], q[10], q[11]), wP), dau, dad, dxa])
+
+
+@_fk_q.defjvp
+def _fk_q_jvp(primals, tangents):
+    params, xa, guess = primals
+    dparams, dxa, _ = tangents  # the guess does not move the solution
+    q = _fk_q(params, xa, guess)
+    st = _state(params, q)
+    # Implicit function theorem: C_p u_p + C_a Ẋa + ∂f/∂params · dparams = 0.
+    _, (e_lo, e_up) = jax.jvp(lambda p_: _residuals(p_, _geometry(p_, st.cfg)),
+                              (params,), (dparams,))
+    u = _passive_rates(params, st.geo, st.fac, dxa[0:3], dxa[3:6], e_lo, e_up)
+    return q, _dq_from_twist(q, u, dxa)
+
+
+def forward_kinematics(params: Params, xa: jax.Array, guess: jax.Array | None = None
+                       ) -> KinematicsSolution:
+    """Passive coordinates from the actuators (two Newton solves: lower, then upper half).
+
+    Same signature and meaning as :func:`ctjax.kinematics.forward_kinematics`:
+    ``xa`` (6,) ``[beta1..3 (rad), b1..3 (m)]``, ``guess`` (18,) passive coordinates to
+    start from (the MODEL.md home pose at the mean ``b`` if omitted).  Returns a
+    :class:`~ctjax.kinematics.KinematicsSolution`, differentiable in ``params`` and
+    ``xa`` by the implicit function theorem.
+    """
+    xa = jnp.asarray(xa, dtype=jnp.float64)
+    if guess is None:
+        guess = home_configuration(params, jnp.mean(xa[3:]), check=False)[:18]
+    q = _fk_q(params, xa, jnp.asarray(guess, dtype=jnp.float64))
+    res = jnp.max(jnp.abs(loop_residual(params, q)))
+    return KinematicsSolution(q, res, jnp.isfinite(res) & (res < ACCEPT_TOL))
+
+
+# --------------------------------------------------------------- simulation
+def state_derivative(params: Params, x: jax.Array, efforts: jax.Array, xp_guess: jax.Array):
+    """``ẋ = [Ẋa, Ẍa]`` (12,) (Eq. 36); same as :func:`ctjax.simulation.state_derivative`.
+
+    Returns ``(xdot (12,), xp (18,), converged ())``.
+    """
+    sol = forward_kinematics(params, x[:6], xp_guess)
+    xadd = forward_dynamics(params, sol.q, x[6:], efforts)
+    return jnp.concatenate([x[6:], xadd]), sol.xp, sol.converged
+
+
+def rk4_step(params: Params, x: jax.Array, xp_guess: jax.Array, u0: jax.Array, u1: jax.Array,
+             dt: float | jax.Array):
+    """One RK4 step (efforts linear from ``u0`` to ``u1``), as :func:`ctjax.simulation.rk4_step`.
+
+    Returns ``(x_next (12,), xp_next (18,), converged ())``.  The loop-closure
+    projection at ``x_next`` is warm-started from the last stage's passive coordinates
+    (closest to ``x_next``); the result is the same root to round-off.
+    """
+    u_mid = 0.5 * (u0 + u1)
+    k1, xp1, ok1 = state_derivative(params, x, u0, xp_guess)
+    k2, xp2, ok2 = state_derivative(params, x + 0.5 * dt * k1, u_mid, xp1)
+    k3, xp3, ok3 = state_derivative(params, x + 0.5 * dt * k2, u_mid, xp2)
+    k4, xp4, ok4 = state_derivative(params, x + dt * k3, u1, xp3)
+    x_next = x + (dt / 6.0) * (k1 + 2 * k2 + 2 * k3 + k4)
+    sol = forward_kinematics(params, x_next[:6], xp4)
+    return x_next, sol.xp, ok1 & ok2 & ok3 & ok4 & sol.converged
+
+
+# --------------------------------------------------------- inverse dynamics
+_METHODS = ("lagrange", "virtual-work")
+
+
+def inverse_dynamics(params: Params, q: jax.Array, xad: jax.Array, xadd: jax.Array,
+                     method: str = "virtual-work") -> tuple[jax.Array, jax.Array]:
+    """Efforts ``[T1..3, F1..3]`` (6,) and multipliers ``λ`` (18,) (N), as
+    :func:`ctjax.inverse_dynamics.inverse_dynamics`.
+
+    The two reference methods agree to round-off, so the fast path has one
+    formulation for both names: Newton–Euler wrenches per body (Eq. 37), their
+    generalised forces ``h`` in twist coordinates, ``λ`` from the passive rows
+    ``h_p + C_pᵀλ = 0`` by the transposed structured solves (upper half first), and
+    ``F̄ = h_a + C_aᵀλ`` (Eq. 30/40).  ``λ`` is coordinate-free (the joint reaction
+    forces, MODEL.md sign), so it equals the reference's.
+    """
+    if method not in _METHODS:
+        raise ValueError(f"unknown inverse-dynamics method {method!r}; use one of {_METHODS}")
+    q, xad, xadd = (jnp.asarray(a, dtype=jnp.float64) for a in (q, xad, xadd))
+    st = _state(params, q)
+    g = st.geo
+    _, V, acc = _kinematics(params, st, xad, xadd)
+    terms = _wrench_terms(params, st, V, acc)
+    u0 = _rates(params, st, jnp.zeros(6))  # a zero twist with the right structure
+    h = jax.grad(lambda u: _generalised(params, st, _all_body_velocities(
+        params, g, st.cfg.b, u), terms))(u0)
+    hQv, hQw, hPv, hPw, h_au, h_ad, h_beta, h_b = h
+
+    def mu_nu(fac, leg, rhs):
+        sol = _lu_solve_t(fac, list(rhs[0]) + list(rhs[1]))
+        mu, nu = jnp.stack(sol[0::2]), jnp.stack(sol[1::2])  # per leg: along z, along y
+        return _add(_mul(mu, leg.z), _mul(nu, leg.y))
+
+    def legsum(v):
+        return tuple(jnp.sum(c, axis=-1) for c in v)
+
+    # upper half: Σ λ_up = h_vQ, Σ s × λ_up = h_ωQ, l_u x·λ_up = h_au
+    ax = _mul(h_au / params.l_u, g.up.x)
+    lam_up = _add(ax, mu_nu(st.fac.up, g.up, (_sub(hQv, legsum(ax)),
+                                              _sub(hQw, legsum(_cross(g.s, ax))))))
+    # lower half: Σ λ_lo = −h_vP − Σ λ_up, Σ r × λ_lo = −h_ωP − Σ r_u × λ_up, l_d x·λ_lo = h_ad
+    axd = _mul(h_ad / params.l_d, g.lo.x)
+    f_v = _mul(-1.0, _add(hPv, legsum(lam_up), legsum(axd)))
+    f_w = _mul(-1.0, _add(hPw, legsum(_cross(g.up.r, lam_up)), legsum(_cross(g.lo.r, axd))))
+    lam_lo = _add(axd, mu_nu(st.fac.lo, g.lo, (f_v, f_w)))
+    torque = h_beta + _dot(g.ez, _add(_cross(g.lo.r, lam_lo), _cross(g.up.r, lam_up)))
+    force = h_b + _dot(g.ez, _add(lam_lo, lam_up))
+    return jnp.concatenate([torque, force]), _stack18(lam_lo, lam_up)
