@@ -61,10 +61,13 @@ from ctjax.params import Params
 __all__ = [
     "forward_kinematics", "forward_dynamics", "reduced_model_fast", "state_derivative",
     "rk4_step", "inverse_dynamics", "loop_residual",
+    "forward_kinematics_batch", "forward_dynamics_batch", "rk4_step_batch",
+    "inverse_dynamics_batch",
 ]
 
-_CG = np.cos(np.array(LEG_ANGLES))  # leg angle cosines / sines, (3,) (MODEL.md)
-_SG = np.sin(np.array(LEG_ANGLES))
+# Leg angle cosines / sines (MODEL.md), shaped (3 legs, 1) to broadcast over the batch.
+_CG = np.cos(np.array(LEG_ANGLES))[:, None]
+_SG = np.sin(np.array(LEG_ANGLES))[:, None]
 
 
 # ------------------------------------------------------- tuple-vector algebra
@@ -101,7 +104,7 @@ def _rot_t(R, v):
 
 
 def _v3(x):
-    return (x[..., 0], x[..., 1], x[..., 2])
+    return (x[0], x[1], x[2])
 
 
 def _euler_columns(psi, theta, phi):
@@ -200,7 +203,7 @@ def _geometry(params: Params, c: _Cfg) -> _Geo:
     cg, sg = jnp.asarray(_CG), jnp.asarray(_SG)
     RP = c.RP
     ex = _sub(_mul(cg, RP[0]), _mul(sg, RP[2]))  # R_P Ry(γ) e_x
-    ey = tuple(jnp.broadcast_to(a, (3,)) for a in RP[1])
+    ey = tuple(jnp.broadcast_to(a, (3,) + jnp.shape(a)) for a in RP[1])
     ez = _add(_mul(sg, RP[0]), _mul(cg, RP[2]))  # rail axis
     cb, sb = jnp.cos(c.beta), jnp.sin(c.beta)
     up = _link(params, ex, ey, ez, cb, sb, c.b, c.au, params.l_u, params.d_CLu, -1.0)
@@ -214,7 +217,7 @@ def _geometry(params: Params, c: _Cfg) -> _Geo:
 def _base_points(params: Params):
     """``A_i = Ry(γ_i) [0, h_s, r_o]`` (Eq. 1), V3 over legs."""
     cg, sg = jnp.asarray(_CG), jnp.asarray(_SG)
-    return (sg * params.r_o, jnp.broadcast_to(params.h_s, (3,)), cg * params.r_o)
+    return (sg * params.r_o, jnp.broadcast_to(params.h_s, (3, 1)), cg * params.r_o)
 
 
 def _residuals(params: Params, g: _Geo):
@@ -225,14 +228,19 @@ def _residuals(params: Params, g: _Geo):
 
 
 def _stack18(lo, up):
-    """Residual V3s → the 18-vector in MODEL.md order (legs 1–3 lower, then upper)."""
-    return jnp.concatenate([jnp.stack(lo, -1).reshape(9), jnp.stack(up, -1).reshape(9)])
+    """Residual V3s → (18, batch) in MODEL.md order (legs 1–3 lower, then upper)."""
+    n = jnp.shape(lo[0])[1:]
+    return jnp.concatenate([jnp.stack(lo, 1).reshape((9,) + n), jnp.stack(up, 1).reshape((9,) + n)])
+
+
+def _loop_residual(params: Params, q: jax.Array) -> jax.Array:
+    return _stack18(*_residuals(params, _geometry(params, _cfg(q))))
 
 
 def loop_residual(params: Params, q: jax.Array) -> jax.Array:
-    """The 18 loop-closure constraints ``f(q)`` (m), closed form; equals
+    """The 18 loop-closure constraints ``f(q)`` (m) at ``q`` (24,), closed form; equals
     :func:`ctjax.geometry.constraint_residual` to round-off."""
-    return _stack18(*_residuals(params, _geometry(params, _cfg(q))))
+    return _loop_residual(params, jnp.asarray(q, dtype=jnp.float64)[:, None])[:, 0]
 
 
 # ---------------------------------------------------------- small dense solves
@@ -335,7 +343,7 @@ def _project(leg: _Leg, w):
     pz, py = _dot(leg.z, w), _dot(leg.y, w)
     out = []
     for i in range(3):
-        out += [pz[..., i], py[..., i]]
+        out += [pz[i], py[i]]
     return out
 
 
@@ -344,8 +352,8 @@ def _twist(sol):
 
 
 def _expand(v):
-    """A body V3 (shape ()) against leg arrays (3,): add the leg axis."""
-    return tuple(jnp.expand_dims(c, -1) for c in v)
+    """A body V3 (shape (batch,)) against leg arrays (3, batch): add the leg axis."""
+    return tuple(c[None] for c in v)
 
 
 class _Factors(NamedTuple):
@@ -396,7 +404,7 @@ _BODIES = ("Q", "BA", "RA", "SA", "Lu", "Ld")
 
 def _body_rotations(g: _Geo):
     """Columns of each body's rotation (MODEL.md body table); legs along the last axis."""
-    ey = tuple(jnp.broadcast_to(c, (3,)) for c in g.RP[1])
+    ey = tuple(jnp.broadcast_to(c, (3,) + jnp.shape(c)) for c in g.RP[1])
     xs = _add(_mul(g.cb, g.ex), _mul(g.sb, ey))     # (L Rz(β)) columns
     ys = _sub(_mul(g.cb, ey), _mul(g.sb, g.ex))
     R_act = (xs, ys, g.ez)
@@ -443,9 +451,12 @@ def _imul(I, w):
     return tuple(I[i, 0] * w[0] + I[i, 1] * w[1] + I[i, 2] * w[2] for i in range(3))
 
 
-def _total(x):
-    """Sum over the leg axis if there is one (bodies Q, BA have none)."""
-    return jnp.sum(x, axis=-1) if jnp.ndim(x) and x.shape[-1] == 3 else x
+def _total(x, per_leg):
+    """Sum over the leg axis (second to last; the batch is last) of a per-leg body."""
+    return jnp.sum(x, axis=-2) if per_leg else x
+
+
+_PER_LEG = {"Q": False, "BA": False, "RA": True, "SA": True, "Lu": True, "Ld": True}
 
 
 # ------------------------------------------------------------- the dynamics
@@ -455,14 +466,42 @@ class _State(NamedTuple):
     fac: _Factors
 
 
+def _barrier(x):
+    """Materialise ``x`` (a fusion boundary).
+
+    XLA:CPU fuses cheap element-wise producers into every consumer and recomputes them
+    there: the profile showed the whole passive-rate solve recomputed for each of the
+    36 entries of ``M̃``, and compile times near a minute.  ``optimization_barrier`` is
+    lowered to control dependencies on CPU and does not stop that; the two identical
+    branches of a ``lax.cond`` on a runtime predicate do (its outputs are buffers).
+    The predicate is "the first element is finite"; the other branch returns NaN,
+    which is what a non-finite input gives anyway.  Under a user's ``vmap`` the
+    predicate is batched and the ``cond`` becomes a select; values and derivatives are
+    unchanged either way.
+    """
+    leaves = jax.tree.leaves(x)
+    pred = jnp.all(jnp.isfinite(leaves[0]))
+    return jax.lax.cond(pred, lambda y: y,
+                        lambda y: jax.tree.map(lambda a: jnp.full_like(a, jnp.nan), y), x)
+
+
 def _state(params: Params, q: jax.Array) -> _State:
     cfg = _cfg(q)
-    geo = _geometry(params, cfg)
-    return _State(cfg, geo, _factor(geo))
+    geo = _barrier(_geometry(params, cfg))
+    return _State(cfg, geo, _barrier_factors(_factor(geo)))
+
+
+def _barrier_factors(fac: _Factors) -> _Factors:
+    def one(f):
+        A, swaps = f
+        A, masks = _barrier((A, [m for _, _, m in swaps]))
+        return A, [(k, j, m) for (k, j, _), m in zip(swaps, masks, strict=True)]
+
+    return _Factors(one(fac.lo), one(fac.up))
 
 
 def _zero_legs():
-    z = jnp.zeros(3)
+    z = jnp.zeros((3, 1))
     return (z, z, z)
 
 
@@ -488,9 +527,9 @@ def _time_derivatives(params: Params, st: _State, u):
 
 def _kinematics(params: Params, st: _State, xad, xadd):
     """Body velocities ``(v, ω)`` and accelerations ``(a, α)`` (world) at ``Ẋa, Ẍa``."""
-    u = _rates(params, st, xad)
-    (dC_lo, dC_up), dV = _time_derivatives(params, st, u)
-    u_dot = _rates(params, st, xadd, dC_lo, dC_up)
+    u = _barrier(_rates(params, st, xad))
+    (dC_lo, dC_up), dV = _barrier(_time_derivatives(params, st, u))
+    u_dot = _barrier(_rates(params, st, xadd, dC_lo, dC_up))
     V = _all_body_velocities(params, st.geo, st.cfg.b, u)
     A = _all_body_velocities(params, st.geo, st.cfg.b, u_dot)
     acc = {k: (_add(A[k][0], dV[k][0]), _add(A[k][1], dV[k][1])) for k in _BODIES}
@@ -517,14 +556,14 @@ def _generalised(params: Params, st: _State, Vs, terms):
     for k in _BODIES:
         v, w = Vs[k]
         f, t = terms[k]
-        total = total + _total(_dot(v, f) + _dot(_rot_t(R[k], w), t))
+        total = total + _total(_dot(v, f) + _dot(_rot_t(R[k], w), t), _PER_LEG[k])
     return total
 
 
 def _columns(params: Params, st: _State):
     """Body velocities along the six columns of ``N`` (leading axis 6)."""
-    return jax.vmap(lambda e: _all_body_velocities(
-        params, st.geo, st.cfg.b, _rates(params, st, e)))(jnp.eye(6))
+    return _barrier(jax.vmap(lambda e: _all_body_velocities(
+        params, st.geo, st.cfg.b, _rates(params, st, e)))(jnp.eye(6)[:, :, None]))
 
 
 def _mass_tilde(params: Params, st: _State, Vn):
@@ -537,45 +576,73 @@ def _mass_tilde(params: Params, st: _State, Vn):
         # (6, 1, ...) × (1, 6, ...): element-wise outer products, summed over legs
         vv = sum(a[:, None] * c[None, :] for a, c in zip(v, v, strict=True))
         ww = sum(a[:, None] * c[None, :] for a, c in zip(wb, Iw, strict=True))
-        M = M + _total(m * vv + ww)
+        M = M + _total(m * vv + ww, _PER_LEG[k])
     return M
 
 
-def reduced_model_fast(params: Params, q: jax.Array, xad: jax.Array) -> ReducedModel:
-    """The reduced model (Eq. 34) ``M̃ Ẍa + bias = F̄`` at a closed ``q`` (24,).
-
-    Same meaning as :func:`ctjax.virtual_work.reduced_model_fast`: ``M_tilde`` (6, 6),
-    ``bias = S̃Ẋa + G̃`` (6,), ``G_tilde`` (6,).
-    """
-    st = _state(params, q)
-    _, V, acc = _kinematics(params, st, xad, jnp.zeros(6))
+def _reduced(params: Params, st: _State, xad):
+    _, V, acc = _kinematics(params, st, xad, jnp.zeros((6, 1)))
     Vn = _columns(params, st)
     M = _mass_tilde(params, st, Vn)
     bias = _generalised(params, st, Vn, _wrench_terms(params, st, V, acc))
-    # G̃: the effort at rest (a = 0, ω = α = 0): Σ m v · (0, g, 0)
-    G = sum(_total(m * params.g * Vn[k][0][1]) for k, (m, _) in _masses_inertias(params).items())
-    return ReducedModel(M, bias, G)
+    return M, bias, Vn
 
 
-def _forward_dynamics(params: Params, st: _State, xad, efforts):
-    _, V, acc = _kinematics(params, st, xad, jnp.zeros(6))
-    Vn = _columns(params, st)
-    M = _mass_tilde(params, st, Vn)
-    bias = _generalised(params, st, Vn, _wrench_terms(params, st, V, acc))
+def _forward_dynamics(params: Params, q, xad, efforts):
+    """Batch-last core of :func:`forward_dynamics`: q (24, B), xad, efforts (6, B)."""
+    M, bias, _ = _reduced(params, _state(params, q), xad)
     rhs = efforts - bias
     x = _cholesky_solve([[M[i, j] for j in range(6)] for i in range(6)],
                         [rhs[i] for i in range(6)])
     return jnp.stack(x)
 
 
+def _f64(*arrays):
+    return tuple(jnp.asarray(a, dtype=jnp.float64) for a in arrays)
+
+
+def _col(*arrays):
+    """Unbatched (n,) arrays → (n, 1): the internal layout has the batch last."""
+    return tuple(jnp.asarray(a, dtype=jnp.float64)[:, None] for a in arrays)
+
+
+def _rows_to_cols(*arrays):
+    """Batched (B, n) arrays → (n, B)."""
+    return tuple(jnp.asarray(a, dtype=jnp.float64).T for a in arrays)
+
+
+def reduced_model_fast(params: Params, q: jax.Array, xad: jax.Array) -> ReducedModel:
+    """The reduced model (Eq. 34) ``M̃ Ẍa + bias = F̄`` at a closed ``q`` (24,).
+
+    Same meaning as :func:`ctjax.virtual_work.reduced_model_fast`: ``M_tilde`` (6, 6),
+    ``bias = S̃Ẋa + G̃`` (6,), ``G_tilde`` (6,), for actuator rates ``xad`` (6,).
+    """
+    q, xad = _col(q, xad)
+    M, bias, Vn = _reduced(params, _state(params, q), xad)
+    # G̃: the effort at rest (a = 0, ω = α = 0): Σ m v · (0, g, 0)
+    G = sum(_total(m * params.g * Vn[k][0][1], _PER_LEG[k])
+            for k, (m, _) in _masses_inertias(params).items())
+    return ReducedModel(M[:, :, 0], bias[:, 0], G[:, 0])
+
+
 def forward_dynamics(params: Params, q: jax.Array, xad: jax.Array, efforts: jax.Array) -> jax.Array:
     """Actuator accelerations ``Ẍa`` (6,) from a closed ``q`` (24,), ``Ẋa`` (6,) and efforts.
 
     ``efforts = [T1, T2, T3, F1, F2, F3]`` (N·m, N).  Same as
-    :func:`ctjax.virtual_work.forward_dynamics` (Eq. 36), to round-off.
+    :func:`ctjax.virtual_work.forward_dynamics` (Eq. 36), to round-off.  For many
+    states use :func:`forward_dynamics_batch` (faster than ``vmap`` of this).
     """
-    q, xad, efforts = (jnp.asarray(a, dtype=jnp.float64) for a in (q, xad, efforts))
-    return _forward_dynamics(params, _state(params, q), xad, efforts)
+    return _forward_dynamics(params, *_col(q, xad, efforts))[:, 0]
+
+
+def forward_dynamics_batch(params: Params, q: jax.Array, xad: jax.Array,
+                           efforts: jax.Array) -> jax.Array:
+    """:func:`forward_dynamics` over rows: ``q`` (B, 24), ``xad``, ``efforts`` (B, 6) → (B, 6).
+
+    Works with the batch as the last (contiguous) axis internally, so every quantity
+    is one vector over the batch and XLA vectorises the whole evaluation.
+    """
+    return _forward_dynamics(params, *_rows_to_cols(q, xad, efforts)).T
 
 
 # ------------------------------------------------------- forward kinematics
@@ -688,6 +755,12 @@ def _fk_q_jvp(primals, tangents):
     return q, _dq_from_twist(q, u, dxa)
 
 
+def _forward_kinematics(params: Params, xa, guess) -> KinematicsSolution:
+    q = _fk_q(params, xa, guess)
+    res = jnp.max(jnp.abs(_loop_residual(params, q)), axis=0)
+    return KinematicsSolution(q, res, jnp.isfinite(res) & (res < ACCEPT_TOL))
+
+
 def forward_kinematics(params: Params, xa: jax.Array, guess: jax.Array | None = None
                        ) -> KinematicsSolution:
     """Passive coordinates from the actuators (two Newton solves: lower, then upper half).
@@ -698,23 +771,50 @@ def forward_kinematics(params: Params, xa: jax.Array, guess: jax.Array | None = 
     :class:`~ctjax.kinematics.KinematicsSolution`, differentiable in ``params`` and
     ``xa`` by the implicit function theorem.
     """
-    xa = jnp.asarray(xa, dtype=jnp.float64)
+    (xa,) = _f64(xa)
     if guess is None:
         guess = home_configuration(params, jnp.mean(xa[3:]), check=False)[:18]
-    q = _fk_q(params, xa, jnp.asarray(guess, dtype=jnp.float64))
-    res = jnp.max(jnp.abs(loop_residual(params, q)))
-    return KinematicsSolution(q, res, jnp.isfinite(res) & (res < ACCEPT_TOL))
+    sol = _forward_kinematics(params, *_col(xa, guess))
+    return KinematicsSolution(sol.q[:, 0], sol.residual[0], sol.converged[0])
+
+
+def forward_kinematics_batch(params: Params, xa: jax.Array, guess: jax.Array
+                             ) -> KinematicsSolution:
+    """:func:`forward_kinematics` over rows: ``xa`` (B, 6), ``guess`` (B, 18).
+
+    Returns ``q`` (B, 24), ``residual`` (B,), ``converged`` (B,).  The Newton loop runs
+    until every row has converged (or the iteration limit); each row is reported.
+    """
+    sol = _forward_kinematics(params, *_rows_to_cols(xa, guess))
+    return KinematicsSolution(sol.q.T, sol.residual, sol.converged)
 
 
 # --------------------------------------------------------------- simulation
+def _state_derivative(params: Params, x, efforts, xp_guess):
+    sol = _forward_kinematics(params, x[:6], xp_guess)
+    xadd = _forward_dynamics(params, sol.q, x[6:], efforts)
+    return jnp.concatenate([x[6:], xadd]), sol.q[:18], sol.converged
+
+
+def _rk4_step(params: Params, x, xp_guess, u0, u1, dt):
+    u_mid = 0.5 * (u0 + u1)
+    k1, xp1, ok1 = _state_derivative(params, x, u0, xp_guess)
+    k2, xp2, ok2 = _state_derivative(params, x + 0.5 * dt * k1, u_mid, xp1)
+    k3, xp3, ok3 = _state_derivative(params, x + 0.5 * dt * k2, u_mid, xp2)
+    k4, xp4, ok4 = _state_derivative(params, x + dt * k3, u1, xp3)
+    x_next = x + (dt / 6.0) * (k1 + 2 * k2 + 2 * k3 + k4)
+    sol = _forward_kinematics(params, x_next[:6], xp4)
+    return x_next, sol.q[:18], ok1 & ok2 & ok3 & ok4 & sol.converged
+
+
 def state_derivative(params: Params, x: jax.Array, efforts: jax.Array, xp_guess: jax.Array):
     """``ẋ = [Ẋa, Ẍa]`` (12,) (Eq. 36); same as :func:`ctjax.simulation.state_derivative`.
 
-    Returns ``(xdot (12,), xp (18,), converged ())``.
+    ``x`` (12,) ``[Xa, Ẋa]``, ``efforts`` (6,), ``xp_guess`` (18,).  Returns
+    ``(xdot (12,), xp (18,), converged ())``.
     """
-    sol = forward_kinematics(params, x[:6], xp_guess)
-    xadd = forward_dynamics(params, sol.q, x[6:], efforts)
-    return jnp.concatenate([x[6:], xadd]), sol.xp, sol.converged
+    xdot, xp, ok = _state_derivative(params, *_col(x, efforts, xp_guess))
+    return xdot[:, 0], xp[:, 0], ok[0]
 
 
 def rk4_step(params: Params, x: jax.Array, xp_guess: jax.Array, u0: jax.Array, u1: jax.Array,
@@ -725,18 +825,27 @@ def rk4_step(params: Params, x: jax.Array, xp_guess: jax.Array, u0: jax.Array, u
     projection at ``x_next`` is warm-started from the last stage's passive coordinates
     (closest to ``x_next``); the result is the same root to round-off.
     """
-    u_mid = 0.5 * (u0 + u1)
-    k1, xp1, ok1 = state_derivative(params, x, u0, xp_guess)
-    k2, xp2, ok2 = state_derivative(params, x + 0.5 * dt * k1, u_mid, xp1)
-    k3, xp3, ok3 = state_derivative(params, x + 0.5 * dt * k2, u_mid, xp2)
-    k4, xp4, ok4 = state_derivative(params, x + dt * k3, u1, xp3)
-    x_next = x + (dt / 6.0) * (k1 + 2 * k2 + 2 * k3 + k4)
-    sol = forward_kinematics(params, x_next[:6], xp4)
-    return x_next, sol.xp, ok1 & ok2 & ok3 & ok4 & sol.converged
+    xn, xp, ok = _rk4_step(params, *_col(x, xp_guess, u0, u1), dt)
+    return xn[:, 0], xp[:, 0], ok[0]
+
+
+def rk4_step_batch(params: Params, x: jax.Array, xp_guess: jax.Array, u0: jax.Array,
+                   u1: jax.Array, dt: float | jax.Array):
+    """:func:`rk4_step` over rows: ``x`` (B, 12), ``xp_guess`` (B, 18), ``u0, u1`` (B, 6).
+
+    Returns ``(x_next (B, 12), xp_next (B, 18), converged (B,))``.
+    """
+    xn, xp, ok = _rk4_step(params, *_rows_to_cols(x, xp_guess, u0, u1), dt)
+    return xn.T, xp.T, ok
 
 
 # --------------------------------------------------------- inverse dynamics
 _METHODS = ("lagrange", "virtual-work")
+
+
+def _check_method(method):
+    if method not in _METHODS:
+        raise ValueError(f"unknown inverse-dynamics method {method!r}; use one of {_METHODS}")
 
 
 def inverse_dynamics(params: Params, q: jax.Array, xad: jax.Array, xadd: jax.Array,
@@ -751,16 +860,32 @@ def inverse_dynamics(params: Params, q: jax.Array, xad: jax.Array, xadd: jax.Arr
     ``F̄ = h_a + C_aᵀλ`` (Eq. 30/40).  ``λ`` is coordinate-free (the joint reaction
     forces, MODEL.md sign), so it equals the reference's.
     """
-    if method not in _METHODS:
-        raise ValueError(f"unknown inverse-dynamics method {method!r}; use one of {_METHODS}")
-    q, xad, xadd = (jnp.asarray(a, dtype=jnp.float64) for a in (q, xad, xadd))
+    _check_method(method)
+    eff, lam = _inverse_dynamics(params, *_col(q, xad, xadd))
+    return eff[:, 0], lam[:, 0]
+
+
+def inverse_dynamics_batch(params: Params, q: jax.Array, xad: jax.Array, xadd: jax.Array,
+                           method: str = "virtual-work") -> tuple[jax.Array, jax.Array]:
+    """:func:`inverse_dynamics` over rows: ``q`` (B, 24), ``xad, xadd`` (B, 6).
+
+    Returns ``(efforts (B, 6), lam (B, 18))``.
+    """
+    _check_method(method)
+    eff, lam = _inverse_dynamics(params, *_rows_to_cols(q, xad, xadd))
+    return eff.T, lam.T
+
+
+def _inverse_dynamics(params: Params, q, xad, xadd):
+
     st = _state(params, q)
     g = st.geo
     _, V, acc = _kinematics(params, st, xad, xadd)
     terms = _wrench_terms(params, st, V, acc)
-    u0 = _rates(params, st, jnp.zeros(6))  # a zero twist with the right structure
-    h = jax.grad(lambda u: _generalised(params, st, _all_body_velocities(
-        params, g, st.cfg.b, u), terms))(u0)
+    u0 = _rates(params, st, jnp.zeros_like(xad))  # a zero twist with the right structure
+    # h = ∂/∂u Σ_b (v_b·f_b + ω_b·t_b): the generalised forces in twist coordinates
+    h = jax.grad(lambda u: jnp.sum(_generalised(params, st, _all_body_velocities(
+        params, g, st.cfg.b, u), terms)))(u0)
     hQv, hQw, hPv, hPw, h_au, h_ad, h_beta, h_b = h
 
     def mu_nu(fac, leg, rhs):
@@ -769,7 +894,7 @@ def inverse_dynamics(params: Params, q: jax.Array, xad: jax.Array, xadd: jax.Arr
         return _add(_mul(mu, leg.z), _mul(nu, leg.y))
 
     def legsum(v):
-        return tuple(jnp.sum(c, axis=-1) for c in v)
+        return tuple(jnp.sum(c, axis=-2) for c in v)
 
     # upper half: Σ λ_up = h_vQ, Σ s × λ_up = h_ωQ, l_u x·λ_up = h_au
     ax = _mul(h_au / params.l_u, g.up.x)
