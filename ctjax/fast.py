@@ -46,7 +46,6 @@ Layout: every function is unbatched; ``jax.vmap`` it.  float64 throughout.
 
 from __future__ import annotations
 
-import math
 from typing import NamedTuple
 
 import jax
@@ -541,7 +540,7 @@ def _wrench_terms(params: Params, st: _State, V, acc):
     R = _body_rotations(st.geo)
     out = {}
     for k, (m, I) in _masses_inertias(params).items():
-        (v, w), (a, alpha) = V[k], acc[k]
+        (_, w), (a, alpha) = V[k], acc[k]
         f = (m * a[0], m * (a[1] + params.g), m * a[2])
         wb, ab = _rot_t(R[k], w), _rot_t(R[k], alpha)
         t = _add(_imul(I, ab), _cross(wb, _imul(I, wb)))
@@ -592,7 +591,10 @@ def _forward_dynamics(params: Params, q, xad, efforts):
     """Batch-last core of :func:`forward_dynamics`: q (24, B), xad, efforts (6, B)."""
     M, bias, _ = _reduced(params, _state(params, q), xad)
     rhs = efforts - bias
-    x = _cholesky_solve([[M[i, j] for j in range(6)] for i in range(6)],
+    # M̃ is symmetric; the Cholesky factor reads its symmetric part, so that gradients
+    # with respect to an inertia are symmetric too (they then equal the symmetric part
+    # of the reference's, which is all a symmetric inertia can see).
+    x = _cholesky_solve([[0.5 * (M[i, j] + M[j, i]) for j in range(6)] for i in range(6)],
                         [rhs[i] for i in range(6)])
     return jnp.stack(x)
 

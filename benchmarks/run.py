@@ -1,0 +1,402 @@
+"""Speed of ctjax's fast path against MuJoCo, Pinocchio and CasADi, in one process.
+
+Usage::
+
+    PYTHONPATH=. python benchmarks/run.py [--quick] [--json FILE]
+
+Measures, on this machine and in this run (issue 6):
+
+(a) reduced forward dynamics (accelerations from a closed state and efforts): one
+    jitted call, and the time per evaluation inside batches of 64, 1024 and 4096;
+(b) one RK4 step including the loop-closure projection (forward kinematics), batched;
+(c) inverse dynamics, batched;
+(d) reverse-mode gradient of a rollout loss (1000 RK4 steps) as a ratio to the rollout
+    itself, with XLA's peak temporary memory for both;
+(e) the compile time of every jitted function;
+
+and the peers: MuJoCo (``mj_forward``, ``mj_step`` with RK4, ``mujoco.rollout`` on
+all cores), Pinocchio (``constraintDynamics`` on the bridge model) and the CasADi model
+(its ``Function`` evaluated by CasADi's virtual machine), each "unavailable" when its
+bridge or package is missing.  Every figure is the median of repeated timings after a
+warm-up, with ``block_until_ready``.  Prints a markdown table and, with ``--json``,
+writes the numbers (keys ``fd_eval_us``, ``rk4_step_us``, ``id_us``,
+``grad_over_forward``, ``compile_s``, ``memory_mb``, ``machine``, ...).
+
+``--quick`` (under a minute on a quiet machine) keeps every key but measures fewer
+sizes (batches it skips are ``null``), a 100-step rollout and fewer repeats.
+``--tiny`` is for the CI smoke test: tiny sizes, peers still measured.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import statistics
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+import jax  # noqa: E402
+import jax.numpy as jnp  # noqa: E402
+import numpy as np  # noqa: E402
+
+import ctjax  # noqa: E402
+from ctjax import fast  # noqa: E402
+
+UNAVAILABLE = "unavailable"
+
+
+# ------------------------------------------------------------------ timing
+def _median_time(fn, repeats: int, inner: int = 1) -> float:
+    """Median wall time (s) of ``inner`` calls of ``fn``, over ``repeats`` runs."""
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        for _ in range(inner):
+            out = fn()
+        jax.block_until_ready(out)
+        times.append((time.perf_counter() - t0) / inner)
+    return statistics.median(times)
+
+
+def _compile(fn, *args):
+    """Jit, lower and compile ``fn`` at ``args``; return (compiled, seconds)."""
+    t0 = time.perf_counter()
+    compiled = jax.jit(fn).lower(*args).compile()
+    return compiled, time.perf_counter() - t0
+
+
+def _temp_mb(compiled) -> float | None:
+    try:
+        m = compiled.memory_analysis()
+        return (m.temp_size_in_bytes + m.output_size_in_bytes + m.argument_size_in_bytes) / 2**20
+    except Exception:  # noqa: BLE001  (not every backend reports it)
+        return None
+
+
+# ------------------------------------------------------------------ states
+def _states(params, n: int, seed: int = 0):
+    """``n`` closed configurations near the paper's workspace, rates and efforts."""
+    rng = np.random.default_rng(seed)
+    xa = np.concatenate([rng.uniform(-0.2, 0.2, (n, 3)), rng.uniform(0.32, 0.40, (n, 3))], 1)
+    home = np.asarray(ctjax.home_configuration(params, 0.35)[:18])
+    sol = jax.jit(fast.forward_kinematics_batch)(params, jnp.asarray(xa), jnp.tile(home, (n, 1)))
+    if not bool(np.all(sol.converged)):
+        raise RuntimeError("benchmark states did not assemble")
+    xad = rng.normal(0.0, 0.3, (n, 6))
+    eff = np.concatenate([rng.normal(0, 1.0, (n, 3)), rng.normal(0, 10.0, (n, 3))], 1)
+    return sol.q, jnp.asarray(xad), jnp.asarray(eff)
+
+
+# ----------------------------------------------------------------- ctjax
+def bench_ctjax(params, cfg, out):
+    fd_us, rk_us, id_us, comp, mem = {}, {}, {}, {}, {}
+    nmax = max(cfg["fd_batches"] + [cfg["rk4_batch"], cfg["id_batch"]])
+    Q, XAD, EFF = _states(params, nmax)
+    q, xad, eff = Q[0], XAD[0], EFF[0]
+
+    # (a) forward dynamics
+    f1, comp["fd_single"] = _compile(fast.forward_dynamics, params, q, xad, eff)
+    fd_us["ctjax_single"] = 1e6 * _median_time(lambda: f1(params, q, xad, eff),
+                                                cfg["repeats"], cfg["inner_single"])
+    for label in (64, 1024, 4096):
+        key = f"ctjax_b{label}"
+        B = _size(cfg, label)
+        if B is None:
+            fd_us[key] = None
+            continue
+        fb, comp[f"fd_b{label}"] = _compile(fast.forward_dynamics_batch, params, Q[:B],
+                                            XAD[:B], EFF[:B])
+        fd_us[key] = 1e6 * _median_time(lambda fb=fb, B=B: fb(params, Q[:B], XAD[:B], EFF[:B]),
+                                        cfg["repeats"]) / B
+    # accuracy beside the speed: the fast path against the reference at one state
+    ref = jax.jit(ctjax.forward_dynamics)(params, q, xad, eff)
+    out["fd_max_abs_diff_vs_reference"] = float(jnp.max(jnp.abs(ref - f1(params, q, xad, eff))))
+
+    # (b) one RK4 step with the loop-closure projection, batched
+    B = cfg["rk4_batch"]
+    X = jnp.concatenate([Q[:B, 18:], XAD[:B]], 1)
+    XP = Q[:B, :18]
+    dt = 1e-3
+    st, comp[f"rk4_b{B}"] = _compile(lambda x, xp, u: fast.rk4_step_batch(params, x, xp, u, u, dt),
+                                     X, XP, EFF[:B])
+    rk_us[f"ctjax_b{B}"] = 1e6 * _median_time(lambda: st(X, XP, EFF[:B]), cfg["repeats"]) / B
+    if B != 1024:
+        rk_us["ctjax_b1024"] = None
+    st1, comp["rk4_single"] = _compile(lambda x, xp, u: fast.rk4_step(params, x, xp, u, u, dt),
+                                       X[0], XP[0], EFF[0])
+    rk_us["ctjax_single"] = 1e6 * _median_time(lambda: st1(X[0], XP[0], EFF[0]),
+                                               cfg["repeats"], cfg["inner_single"])
+
+    # (c) inverse dynamics, batched (accelerations: reuse the efforts array as Ẍa)
+    B = cfg["id_batch"]
+    idb, comp[f"id_b{B}"] = _compile(fast.inverse_dynamics_batch, params, Q[:B], XAD[:B],
+                                     EFF[:B] * 0.1)
+    id_us[f"ctjax_b{B}"] = 1e6 * _median_time(lambda: idb(params, Q[:B], XAD[:B], EFF[:B] * 0.1),
+                                              cfg["repeats"]) / B
+
+    # (d) gradient of a rollout loss / the rollout
+    T = cfg["rollout_steps"]
+    x0, xp0 = X[0], XP[0]
+    U = 0.1 * EFF[0][None] * jnp.ones((T + 1, 1))
+
+    def rollout(U):
+        def step(carry, uu):
+            x, xp = carry
+            xn, xpn, _ = fast.rk4_step(params, x, xp, uu[0], uu[1], dt)
+            return (xn, xpn), xn
+        _, xs = jax.lax.scan(step, (x0, xp0), (U[:-1], U[1:]))
+        return jnp.sum(xs * xs)
+
+    fwd, comp[f"rollout_{T}"] = _compile(rollout, U)
+    grad, comp[f"rollout_{T}_grad"] = _compile(jax.grad(rollout), U)
+    reps = max(3, cfg["repeats"] // 3)
+    t_fwd = _median_time(lambda: fwd(U), reps)
+    t_grad = _median_time(lambda: grad(U), reps)
+    out["rollout"] = {"steps": T, "forward_s": t_fwd, "grad_s": t_grad}
+    out["grad_over_forward"] = t_grad / t_fwd
+    mem["rollout_forward"], mem["rollout_grad"] = _temp_mb(fwd), _temp_mb(grad)
+    out["fd_eval_us"].update(fd_us)
+    out["rk4_step_us"].update(rk_us)
+    out["id_us"].update(id_us)
+    out["compile_s"].update(comp)
+    out["memory_mb"].update(mem)
+    return Q, XAD, EFF
+
+
+def _size(cfg, label):
+    return label if label in cfg["fd_batches"] else None
+
+
+# ----------------------------------------------------------------- peers
+def bench_mujoco(params, cfg, out, q24):
+    try:
+        import mujoco
+        from ctjax.bridges import mujoco_bridge
+        from mujoco import rollout as mj_rollout
+    except Exception as exc:  # noqa: BLE001
+        _unavailable(out, ("mujoco_forward", "mujoco_rk4", "mujoco_rollout"), exc)
+        return
+    m = mujoco_bridge.load_model(params)
+    m.opt.integrator = mujoco.mjtIntegrator.mjINT_RK4
+    d = mujoco.MjData(m)
+    d.qpos[:] = mujoco_bridge.to_mujoco_qpos(m, np.asarray(q24))
+    mujoco.mj_forward(m, d)
+    n = cfg["inner_peer"]
+
+    def loop(f):
+        def run():
+            for _ in range(n):
+                f(m, d)
+        return run
+
+    out["fd_eval_us"]["mujoco_forward"] = 1e6 * _median_time(loop(mujoco.mj_forward),
+                                                             cfg["repeats"]) / n
+    state0 = np.empty(mujoco.mj_stateSize(m, mujoco.mjtState.mjSTATE_FULLPHYSICS))
+    mujoco.mj_getState(m, d, state0, mujoco.mjtState.mjSTATE_FULLPHYSICS)
+
+    def steps():
+        mujoco.mj_setState(m, d, state0, mujoco.mjtState.mjSTATE_FULLPHYSICS)
+        for _ in range(n):
+            mujoco.mj_step(m, d)
+
+    out["rk4_step_us"]["mujoco_rk4"] = 1e6 * _median_time(steps, cfg["repeats"]) / n
+    nthread = os.cpu_count() or 1
+    nroll, nstep = cfg["rk4_batch"], cfg["mj_rollout_steps"]
+    datas = [mujoco.MjData(m) for _ in range(nthread)]
+    init = np.tile(state0, (nroll, 1))
+    ctrl = np.zeros((nroll, nstep, m.nu))
+    mj_rollout.rollout(m, datas, init, ctrl)  # warm-up (thread pool)
+    t = _median_time(lambda: mj_rollout.rollout(m, datas, init, ctrl), max(3, cfg["repeats"] // 3))
+    out["rk4_step_us"]["mujoco_rollout"] = 1e6 * t / (nroll * nstep)
+    out["peers"]["mujoco"] = {"version": mujoco.__version__, "threads": nthread,
+                              "timestep_s": float(m.opt.timestep), "integrator": "RK4",
+                              "rollout": f"{nroll} trajectories x {nstep} steps"}
+
+
+def bench_pinocchio(params, cfg, out, q24, qd24):
+    try:
+        import pinocchio as pin
+        from ctjax.bridges import pinocchio_bridge
+    except Exception as exc:  # noqa: BLE001
+        _unavailable(out, ("pinocchio",), exc)
+        return
+    robot = pinocchio_bridge.build_model(params)
+    mdl, dat = robot.model, robot.data
+    qp = pinocchio_bridge.to_pinocchio_q(robot, np.asarray(q24))
+    vp = pinocchio_bridge.to_pinocchio_q(robot, np.asarray(qd24))
+    tau = np.zeros(mdl.nv)
+    pin.initConstraintDynamics(mdl, dat, robot.constraint_models, robot.constraint_datas)
+    prox = pin.ProximalSettings(1e-14, 0.0, 1)
+    n = cfg["inner_peer"]
+
+    def run():
+        for _ in range(n):
+            pin.constraintDynamics(mdl, dat, qp, vp, tau, robot.constraint_models,
+                                   robot.constraint_datas, prox)
+
+    out["fd_eval_us"]["pinocchio"] = 1e6 * _median_time(run, cfg["repeats"]) / n
+    out["peers"]["pinocchio"] = {"version": pin.__version__}
+
+
+def bench_casadi(params, cfg, out, q24, xad):
+    try:
+        import casadi as ca
+        from ctjax.casadi_model import CasadiModel
+    except Exception as exc:  # noqa: BLE001
+        _unavailable(out, ("casadi",), exc)
+        return
+    t0 = time.perf_counter()
+    cm = CasadiModel(params)
+    qs, vs, us = ca.MX.sym("q", 24), ca.MX.sym("xad", 6), ca.MX.sym("u", 6)
+    Mt, bias, _ = cm.reduced(qs, vs)
+    fd = ca.Function("fd", [qs, vs, us], [ca.solve(Mt, us - bias)])
+    out["compile_s"]["casadi_build"] = time.perf_counter() - t0
+    qn, vn, un = np.asarray(q24), np.asarray(xad), np.zeros(6)
+    n = max(1, cfg["inner_peer"] // 10)
+
+    def run():
+        for _ in range(n):
+            fd(qn, vn, un)
+
+    out["fd_eval_us"]["casadi"] = 1e6 * _median_time(run, cfg["repeats"]) / n
+    out["peers"]["casadi"] = {"version": ca.__version__, "mode": "Function (virtual machine)"}
+
+
+def _unavailable(out, keys, exc):
+    for k in keys:
+        for section in ("fd_eval_us", "rk4_step_us"):
+            if k.startswith("mujoco_rk4") or k.startswith("mujoco_rollout"):
+                out["rk4_step_us"][k] = UNAVAILABLE
+                break
+            if section == "fd_eval_us":
+                out["fd_eval_us"][k] = UNAVAILABLE
+                break
+    out["peers"][keys[0].split("_")[0]] = f"{UNAVAILABLE}: {type(exc).__name__}: {exc}"
+
+
+# ----------------------------------------------------------------- report
+def machine() -> dict:
+    info = {"platform": platform.platform(), "python": platform.python_version(),
+            "jax": jax.__version__, "cpu_count": os.cpu_count(),
+            "device": str(jax.devices()[0])}
+    try:
+        cpu = subprocess.run(["lscpu"], capture_output=True, text=True, timeout=5).stdout
+        for line in cpu.splitlines():
+            if line.startswith("Model name"):
+                info["cpu"] = line.split(":", 1)[1].strip()
+    except Exception:  # noqa: BLE001
+        pass
+    try:
+        info["load_average"] = os.getloadavg()
+    except OSError:
+        pass
+    return info
+
+
+def _fmt(x, unit=""):
+    if x is None:
+        return "—"
+    if isinstance(x, str):
+        return x
+    return f"{x:.3g}{unit}"
+
+
+def table(out) -> str:
+    fd, rk = out["fd_eval_us"], out["rk4_step_us"]
+    rows = [
+        ("forward dynamics, single call (µs)", fd.get("ctjax_single"),
+         f"mj_forward {_fmt(fd.get('mujoco_forward'))}, Pinocchio {_fmt(fd.get('pinocchio'))},"
+         f" CasADi {_fmt(fd.get('casadi'))}"),
+        ("forward dynamics, per eval in batch 64 (µs)", fd.get("ctjax_b64"), ""),
+        ("forward dynamics, per eval in batch 1024 (µs)", fd.get("ctjax_b1024"), ""),
+        ("forward dynamics, per eval in batch 4096 (µs)", fd.get("ctjax_b4096"),
+         "target ≤ 5"),
+        ("RK4 step + projection, single (µs)", rk.get("ctjax_single"),
+         f"mj_step RK4 {_fmt(rk.get('mujoco_rk4'))}"),
+    ]
+    mj = out["peers"].get("mujoco")
+    threads = mj.get("threads", "?") if isinstance(mj, dict) else "?"
+    for k, v in rk.items():
+        if k.startswith("ctjax_b") and v is not None:
+            rows.append((f"RK4 step + projection, per trajectory-step, batch {k[7:]} (µs)", v,
+                         f"mujoco.rollout {_fmt(rk.get('mujoco_rollout'))} ({threads} threads)"))
+    for k, v in out["id_us"].items():
+        rows.append((f"inverse dynamics, per eval, batch {k[7:]} (µs)", v, ""))
+    r = out.get("rollout", {})
+    rows.append((f"gradient / forward of a {r.get('steps')}-step rollout",
+                 out.get("grad_over_forward"),
+                 f"forward {_fmt(r.get('forward_s'), ' s')}, "
+                 f"gradient {_fmt(r.get('grad_s'), ' s')}; target ≤ 4"))
+    lines = ["| quantity | ctjax | peers / target |", "|---|---|---|"]
+    lines += [f"| {a} | {_fmt(b)} | {c} |" for a, b, c in rows]
+    lines += ["", "| compiled function | compile (s) |", "|---|---|"]
+    lines += [f"| {k} | {_fmt(v)} |" for k, v in out["compile_s"].items()]
+    return "\n".join(lines)
+
+
+CONFIGS = {
+    "full": {"fd_batches": [64, 1024, 4096], "rk4_batch": 1024, "id_batch": 1024,
+             "rollout_steps": 1000, "repeats": 15, "inner_single": 20, "inner_peer": 2000,
+             "mj_rollout_steps": 100},
+    "quick": {"fd_batches": [1024], "rk4_batch": 1024, "id_batch": 1024,
+              "rollout_steps": 100, "repeats": 5, "inner_single": 10, "inner_peer": 500,
+              "mj_rollout_steps": 20},
+    "tiny": {"fd_batches": [64], "rk4_batch": 8, "id_batch": 8, "rollout_steps": 5,
+             "repeats": 2, "inner_single": 2, "inner_peer": 20, "mj_rollout_steps": 2},
+}
+
+
+def main(argv=None) -> dict:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--quick", action="store_true",
+                    help="fewer sizes (skipped batches are null), 100-step rollout")
+    ap.add_argument("--tiny", action="store_true", help="tiny sizes, for the CI smoke test")
+    ap.add_argument("--json", metavar="FILE", help="write the numbers to FILE (JSON)")
+    args = ap.parse_args(argv)
+    mode = "tiny" if args.tiny else "quick" if args.quick else "full"
+    cfg = CONFIGS[mode]
+    t_start = time.perf_counter()
+    params = ctjax.Params.paper()
+    out = {"mode": mode, "config": cfg, "fd_eval_us": {}, "rk4_step_us": {}, "id_us": {},
+           "compile_s": {}, "memory_mb": {}, "peers": {}, "machine": machine()}
+    Q, XAD, _ = bench_ctjax(params, cfg, out)
+    bench_mujoco(params, cfg, out, Q[0])
+    bench_pinocchio(params, cfg, out, Q[0], _qdot(params, Q[0], XAD[0]))
+    bench_casadi(params, cfg, out, Q[0], XAD[0])
+    for key in ("mujoco_forward", "pinocchio"):
+        out["fd_eval_us"].setdefault(key, UNAVAILABLE)
+    for key in ("mujoco_rk4", "mujoco_rollout"):
+        out["rk4_step_us"].setdefault(key, UNAVAILABLE)
+    out["machine"]["load_average_end"] = os.getloadavg()
+    out["total_s"] = time.perf_counter() - t_start
+    print(table(out))
+    print(f"\n{mode} run, {out['total_s']:.0f} s, load average "
+          f"{out['machine'].get('load_average')} -> {out['machine']['load_average_end']}")
+    if args.json:
+        from ctjax.io import atomic_path
+
+        with atomic_path(args.json) as tmp:
+            Path(tmp).write_text(json.dumps(out, indent=2, default=_jsonable))
+    return out
+
+
+def _qdot(params, q, xad):
+    """``q̇ = N Ẋa`` (24,) for the peers (a velocity consistent with the loops)."""
+    return ctjax.null_space(params, q) @ xad
+
+
+def _jsonable(x):
+    if isinstance(x, (np.generic, jax.Array)):
+        return np.asarray(x).tolist()
+    return str(x)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,238 @@
+"""The fast path (ctjax.fast) equals the readable reference at random states, to round-off.
+
+References: ``ctjax.kinematics.forward_kinematics``, ``ctjax.virtual_work`` (Eq. 37–40),
+``ctjax.inverse_dynamics`` (Eq. 30/40) and ``ctjax.simulation``.  Gradients are compared
+with the reference's autodiff, or with central differences where the reference would
+take minutes to compile.  Plus the benchmark's smoke run (no timing assertions).
+"""
+
+from __future__ import annotations
+
+import importlib
+import json
+import os
+import subprocess
+import sys
+import warnings
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import ctjax
+from ctjax import fast, kinematics, simulation, virtual_work
+from ctjax.kinematics import KinematicsError
+
+reference_id = importlib.import_module("ctjax.inverse_dynamics")
+
+ROOT = Path(__file__).resolve().parents[1]
+N_STATES = 8
+# Both Newton solves stop at |f| < 1e-13 m; cond(J_p) is O(10–100) here, so two roots
+# found from different iterates agree to ~1e-11 in q (m, rad).
+TOL_Q = 1e-10
+# Accelerations / efforts: the same sums in a different order and a different 6×6
+# factorisation (Cholesky vs LU); cond(M̃) ~ 1e3 → relative round-off ~1e-12.
+RTOL_DYN = 1e-9
+# Derivatives by the implicit function theorem / autodiff on both sides: round-off.
+RTOL_GRAD = 1e-8
+
+
+@pytest.fixture(scope="module")
+def params():
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", ctjax.ParamsWarning)  # the paper's I_Q (MODEL.md)
+        return ctjax.Params.paper()
+
+
+@pytest.fixture(scope="module")
+def states(params):
+    """Random closed states in the workspace: q (N, 24), xad, efforts, xadd (N, 6)."""
+    rng = np.random.default_rng(6)
+    xa = np.concatenate([rng.uniform(-0.2, 0.2, (N_STATES, 3)),
+                         rng.uniform(0.32, 0.40, (N_STATES, 3))], 1)
+    home = ctjax.home_configuration(params, 0.35)[:18]
+    sol = jax.jit(jax.vmap(lambda a: kinematics.forward_kinematics(params, a, home)))(xa)
+    assert bool(np.all(sol.converged))
+    return {
+        "xa": jnp.asarray(xa), "guess": jnp.tile(home, (N_STATES, 1)), "q": sol.q,
+        "xad": jnp.asarray(rng.normal(0, 0.5, (N_STATES, 6))),
+        "eff": jnp.asarray(np.concatenate([rng.normal(0, 1, (N_STATES, 3)),
+                                           rng.normal(0, 10, (N_STATES, 3))], 1)),
+        "xadd": jnp.asarray(rng.normal(0, 1.0, (N_STATES, 6))),
+    }
+
+
+def _close(a, b, rtol, what):
+    a, b = np.asarray(a), np.asarray(b)
+    scale = max(1.0, float(np.max(np.abs(b))))
+    err = float(np.max(np.abs(a - b)))
+    assert err <= rtol * scale, f"{what}: max |fast − reference| = {err:.3e} (scale {scale:.3g})"
+
+
+# ------------------------------------------------------------------ kinematics
+def test_loop_residual_matches_geometry(params, states):
+    for q in states["q"][:3]:
+        perturbed = q + 0.01
+        _close(fast.loop_residual(params, perturbed),
+               ctjax.constraint_residual(params, perturbed), 1e-14, "f(q)")
+
+
+def test_forward_kinematics_matches_reference(params, states):
+    sol = jax.jit(fast.forward_kinematics_batch)(params, states["xa"], states["guess"])
+    assert bool(np.all(sol.converged))
+    assert float(np.max(sol.residual)) < kinematics.ACCEPT_TOL
+    _close(sol.q, states["q"], TOL_Q, "FK q")
+    one = fast.forward_kinematics(params, states["xa"][0])  # default guess, unbatched
+    _close(one.q, states["q"][0], TOL_Q, "FK q (default guess)")
+    assert bool(one.converged)
+
+
+def test_forward_kinematics_gradients(params, states):
+    xa, guess = states["xa"][1], states["guess"][1]
+    J_fast = jax.jit(jax.jacrev(lambda a: fast.forward_kinematics(params, a, guess).q))(xa)
+    J_ref = jax.jit(jax.jacfwd(lambda a: kinematics.forward_kinematics(params, a, guess).q))(xa)
+    _close(J_fast, J_ref, RTOL_GRAD, "dq/dxa")
+
+    def loss(mod, p):
+        return jnp.sum(jnp.sin(mod.forward_kinematics(p, xa, guess).q))
+
+    g_fast = jax.jit(jax.grad(lambda p: loss(fast, p)))(params)
+    g_ref = jax.jit(jax.grad(lambda p: loss(kinematics, p)))(params)
+    for name in ("r_Q", "r_o", "l_u", "l_d", "h_r", "h_s"):
+        _close(getattr(g_fast, name), getattr(g_ref, name), RTOL_GRAD, f"d loss / d {name}")
+
+
+def test_forward_kinematics_reports_failure(params):
+    # b = 0.9 m on one rail: the lower link (0.33 m) cannot reach the base joint at 0.24 m.
+    xa = jnp.array([0.0, 0.0, 0.0, 0.9, 0.35, 0.35])
+    sol = fast.forward_kinematics(params, xa)
+    assert not bool(sol.converged)
+    with pytest.raises(KinematicsError, match="no assembly"):
+        sol.check("fast FK")
+
+
+# ------------------------------------------------------------------- dynamics
+@pytest.fixture(scope="module")
+def fd_batch():
+    return jax.jit(fast.forward_dynamics_batch)
+
+
+def test_forward_dynamics_matches_reference(params, states, fd_batch):
+    got = fd_batch(params, states["q"], states["xad"], states["eff"])
+    ref = jax.jit(jax.vmap(lambda q, v, e: virtual_work.forward_dynamics(params, q, v, e)))(
+        states["q"], states["xad"], states["eff"])
+    _close(got, ref, RTOL_DYN, "Ẍa")
+    one = fast.forward_dynamics(params, states["q"][0], states["xad"][0], states["eff"][0])
+    _close(one, ref[0], RTOL_DYN, "Ẍa (unbatched)")
+
+
+def test_reduced_model_matches_reference(params, states):
+    q, xad = states["q"][2], states["xad"][2]
+    got = fast.reduced_model_fast(params, q, xad)
+    ref = virtual_work.reduced_model_fast(params, q, xad)
+    for name, a, b in zip(("M_tilde", "bias", "G_tilde"), got, ref, strict=True):
+        _close(a, b, RTOL_DYN, name)
+
+
+def test_forward_dynamics_gradients(params, states):
+    q, xad, eff = states["q"][3], states["xad"][3], states["eff"][3]
+    w = jnp.arange(1.0, 7.0)
+
+    def loss(mod, p, q_, v_, e_):
+        return jnp.dot(w, mod.forward_dynamics(p, q_, v_, e_))
+
+    g_fast = jax.jit(jax.grad(lambda *a: loss(fast, *a), argnums=(0, 1, 2, 3)))(params, q, xad, eff)
+    g_ref = jax.jit(jax.grad(lambda *a: loss(virtual_work, *a), argnums=(0, 1, 2, 3)))(
+        params, q, xad, eff)
+    for name, a, b in zip(("q", "xad", "efforts"), g_fast[1:], g_ref[1:], strict=True):
+        _close(a, b, RTOL_GRAD, f"d loss / d {name}")
+    for name in ("m_Q", "m_u", "d_CLd", "l_u", "r_p"):
+        _close(getattr(g_fast[0], name), getattr(g_ref[0], name), RTOL_GRAD, f"d loss / d {name}")
+    # The fast path solves with the symmetric part of M̃ (Cholesky), the reference with
+    # all of it (LU): the gradients in an inertia agree along symmetric directions.
+    for name in ("I_Q", "I_Lu"):
+        a, b = getattr(g_fast[0], name), getattr(g_ref[0], name)
+        _close(a + a.T, b + b.T, RTOL_GRAD, f"d loss / d {name} (symmetric part)")
+
+
+def test_inverse_dynamics_matches_reference(params, states, fd_batch):
+    eff, lam = jax.jit(fast.inverse_dynamics_batch)(params, states["q"], states["xad"],
+                                                    states["xadd"])
+    ref_eff, ref_lam = jax.jit(jax.vmap(lambda q, v, a: reference_id.inverse_dynamics(
+        params, q, v, a, "virtual-work")))(states["q"], states["xad"], states["xadd"])
+    _close(eff, ref_eff, RTOL_DYN, "efforts")
+    _close(lam, ref_lam, RTOL_DYN, "λ")
+    # exact property: forward dynamics of those efforts gives back the accelerations
+    _close(fd_batch(params, states["q"], states["xad"], eff), states["xadd"], RTOL_DYN,
+           "FD(ID(Ẍa))")
+    e1, l1 = fast.inverse_dynamics(params, states["q"][0], states["xad"][0], states["xadd"][0],
+                                   "lagrange")
+    _close(e1, ref_eff[0], RTOL_DYN, "efforts (method name 'lagrange')")
+    with pytest.raises(ValueError, match="unknown inverse-dynamics method"):
+        fast.inverse_dynamics(params, states["q"][0], states["xad"][0], states["xadd"][0], "euler")
+
+
+# ----------------------------------------------------------------- simulation
+def test_state_derivative_and_rk4(params, states):
+    x = jnp.concatenate([states["xa"][4], states["xad"][4]])
+    guess, u0, u1, dt = states["guess"][4], states["eff"][4], 1.1 * states["eff"][4], 2e-3
+    xd, xp, ok = jax.jit(fast.state_derivative)(params, x, u0, guess)
+    xd_ref, xp_ref, ok_ref = jax.jit(simulation.state_derivative)(params, x, u0, guess)
+    _close(xd, xd_ref, RTOL_DYN, "ẋ")
+    _close(xp, xp_ref, TOL_Q, "xp")
+    assert bool(ok) and bool(ok_ref)
+
+    # rk4_step is the classical RK4 of state_derivative (exact property, same function)
+    step = jax.jit(fast.rk4_step)
+    xn, xpn, okn = step(params, x, guess, u0, u1, dt)
+    sd = jax.jit(fast.state_derivative)
+    um = 0.5 * (u0 + u1)
+    k1, p1, _ = sd(params, x, u0, guess)
+    k2, p2, _ = sd(params, x + 0.5 * dt * k1, um, p1)
+    k3, p3, _ = sd(params, x + 0.5 * dt * k2, um, p2)
+    k4, _, _ = sd(params, x + dt * k3, u1, p3)
+    _close(xn, x + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4), 1e-12, "RK4 combination")
+    _close(xpn, fast.forward_kinematics(params, xn[:6], guess).xp, TOL_Q, "projection")
+    assert bool(okn)
+
+    # batched step = unbatched rows
+    X = jnp.stack([x, x.at[6].add(0.1)])
+    XB, XPB, OKB = jax.jit(fast.rk4_step_batch)(params, X, jnp.stack([guess] * 2),
+                                                jnp.stack([u0] * 2), jnp.stack([u1] * 2), dt)
+    _close(XB[0], xn, 1e-12, "batched RK4 row")
+    assert bool(np.all(OKB))
+
+    # reverse-mode gradient through a step vs central differences (h = 1e-6: truncation
+    # ~1e-12, Newton-tolerance noise 1e-13 / h ~ 1e-7 → tolerance 1e-5 relative)
+    def loss(x_):
+        return jnp.sum(jnp.sin(step(params, x_, guess, u0, u1, dt)[0]))
+
+    g = jax.grad(loss)(x)
+    h = 1e-6
+    for k in (0, 3, 7, 11):
+        e = jnp.zeros(12).at[k].set(h)
+        fd = (loss(x + e) - loss(x - e)) / (2 * h)
+        assert abs(float(g[k]) - float(fd)) <= 1e-5 * max(1.0, abs(float(fd))), (k, g[k], fd)
+
+
+# ------------------------------------------------------------------ benchmark
+@pytest.mark.skipif(os.environ.get("CTJAX_SKIP_BENCH") == "1", reason="CTJAX_SKIP_BENCH=1")
+def test_benchmark_smoke(tmp_path):
+    out = tmp_path / "bench.json"
+    env = dict(os.environ, PYTHONPATH=str(ROOT))
+    run = subprocess.run([sys.executable, str(ROOT / "benchmarks" / "run.py"), "--tiny",
+                          "--json", str(out)], capture_output=True, text=True, env=env,
+                         timeout=900)
+    assert run.returncode == 0, run.stderr[-3000:]
+    data = json.loads(out.read_text())
+    for key in ("ctjax_single", "ctjax_b64", "ctjax_b1024", "ctjax_b4096", "mujoco_forward",
+                "pinocchio"):
+        assert key in data["fd_eval_us"], key
+    for key in ("ctjax_b1024", "mujoco_rk4", "mujoco_rollout"):
+        assert key in data["rk4_step_us"], key
+    assert data["grad_over_forward"] > 0
+    assert data["compile_s"] and "machine" in data
+    assert data["fd_max_abs_diff_vs_reference"] < 1e-9
+    assert "| quantity |" in run.stdout
