@@ -68,7 +68,10 @@ def _compile(fn, *args):
     """Jit, lower and compile ``fn`` at ``args``; return (compiled, seconds)."""
     t0 = time.perf_counter()
     compiled = jax.jit(fn).lower(*args).compile()
-    return compiled, time.perf_counter() - t0
+    dt = time.perf_counter() - t0
+    print(f"[bench] compiled {getattr(fn, '__name__', fn)} in {dt:.1f} s", file=sys.stderr,
+          flush=True)
+    return compiled, dt
 
 
 def _temp_mb(compiled) -> float | None:
@@ -177,8 +180,9 @@ def _size(cfg, label):
 def bench_mujoco(params, cfg, out, q24):
     try:
         import mujoco
-        from ctjax.bridges import mujoco_bridge
         from mujoco import rollout as mj_rollout
+
+        from ctjax.bridges import mujoco_bridge
     except Exception as exc:  # noqa: BLE001
         _unavailable(out, ("mujoco_forward", "mujoco_rk4", "mujoco_rollout"), exc)
         return
@@ -222,6 +226,7 @@ def bench_mujoco(params, cfg, out, q24):
 def bench_pinocchio(params, cfg, out, q24, qd24):
     try:
         import pinocchio as pin
+
         from ctjax.bridges import pinocchio_bridge
     except Exception as exc:  # noqa: BLE001
         _unavailable(out, ("pinocchio",), exc)

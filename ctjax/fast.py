@@ -51,6 +51,7 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 import numpy as np
+from jax import lax
 
 from ctjax.dynamics import ReducedModel
 from ctjax.geometry import LEG_ANGLES, home_configuration
@@ -243,6 +244,13 @@ def loop_residual(params: Params, q: jax.Array) -> jax.Array:
 
 
 # ---------------------------------------------------------- small dense solves
+def _select(m, a, b):
+    """``where(m, a, b)`` as one ``lax.select`` (``jnp.where`` adds a nested jit per call,
+    hundreds of them in an unrolled LU, which slows tracing and compiling)."""
+    a, b = jnp.broadcast_arrays(a, b)
+    return lax.select(jnp.broadcast_to(m, a.shape), a, b)
+
+
 def _lu(K):
     """LU with partial pivoting of a small matrix given as a list of rows of arrays.
 
@@ -255,9 +263,9 @@ def _lu(K):
     swaps = []
     for k in range(n):
         for j in range(k + 1, n):
-            m = jnp.abs(A[j][k]) > jnp.abs(A[k][k])
-            A[k], A[j] = ([jnp.where(m, a, c) for a, c in zip(A[j], A[k], strict=True)],
-                          [jnp.where(m, c, a) for a, c in zip(A[j], A[k], strict=True)])
+            m = lax.abs(A[j][k]) > lax.abs(A[k][k])
+            A[k], A[j] = ([_select(m, a, c) for a, c in zip(A[j], A[k], strict=True)],
+                          [_select(m, c, a) for a, c in zip(A[j], A[k], strict=True)])
             swaps.append((k, j, m))
         inv = 1.0 / A[k][k]
         for j in range(k + 1, n):
@@ -274,7 +282,7 @@ def _lu_solve(fac, b):
     n = len(A)
     b = list(b)
     for k, j, m in swaps:
-        b[k], b[j] = jnp.where(m, b[j], b[k]), jnp.where(m, b[k], b[j])
+        b[k], b[j] = _select(m, b[j], b[k]), _select(m, b[k], b[j])
     for i in range(n):
         for c in range(i):
             b[i] = b[i] - A[i][c] * b[c]
@@ -298,7 +306,7 @@ def _lu_solve_t(fac, b):
         for c in range(i + 1, n):
             b[i] = b[i] - A[c][i] * b[c]
     for k, j, m in reversed(swaps):
-        b[k], b[j] = jnp.where(m, b[j], b[k]), jnp.where(m, b[k], b[j])
+        b[k], b[j] = _select(m, b[j], b[k]), _select(m, b[k], b[j])
     return b
 
 

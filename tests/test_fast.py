@@ -218,7 +218,9 @@ def test_state_derivative_and_rk4(params, states):
 
 
 # ------------------------------------------------------------------ benchmark
-@pytest.mark.skipif(os.environ.get("CTJAX_SKIP_BENCH") == "1", reason="CTJAX_SKIP_BENCH=1")
+# Opt-in: the smoke run compiles ~8 functions (minutes on a loaded 2-core machine).
+@pytest.mark.skipif(os.environ.get("CTJAX_BENCH_SMOKE") != "1",
+                    reason="benchmark smoke run: set CTJAX_BENCH_SMOKE=1")
 def test_benchmark_smoke(tmp_path):
     out = tmp_path / "bench.json"
     env = dict(os.environ, PYTHONPATH=str(ROOT))
