@@ -252,6 +252,7 @@ def bench_pinocchio(params, cfg, out, q24, qd24):
 def bench_casadi(params, cfg, out, q24, xad):
     try:
         import casadi as ca
+
         from ctjax.casadi_model import CasadiModel
     except Exception as exc:  # noqa: BLE001
         _unavailable(out, ("casadi",), exc)

@@ -136,6 +136,7 @@ def test_reduced_model_matches_reference(params, states):
         _close(a, b, RTOL_DYN, name)
 
 
+@pytest.mark.slow  # 1-1.5 min of XLA compile; run with -m slow
 def test_forward_dynamics_gradients(params, states):
     q, xad, eff = states["q"][3], states["xad"][3], states["eff"][3]
     w = jnp.arange(1.0, 7.0)
@@ -175,6 +176,7 @@ def test_inverse_dynamics_matches_reference(params, states, fd_batch):
 
 
 # ----------------------------------------------------------------- simulation
+@pytest.mark.slow  # 1-1.5 min of XLA compile; run with -m slow
 def test_state_derivative_and_rk4(params, states):
     x = jnp.concatenate([states["xa"][4], states["xad"][4]])
     guess, u0, u1, dt = states["guess"][4], states["eff"][4], 1.1 * states["eff"][4], 2e-3
