@@ -28,6 +28,7 @@ from xml.sax.saxutils import quoteattr
 
 import numpy as np
 
+from ctjax.bridges import rotation
 from ctjax.geometry import ACTIVE_NAMES, COORD_NAMES, LEG_ANGLES, home_configuration
 from ctjax.params import Params
 
@@ -85,15 +86,6 @@ def _quat(R: np.ndarray) -> np.ndarray:
         q[1 + j] = (R[j, k] + R[k, j]) / s
     q = np.array(q)
     return q / np.linalg.norm(q)
-
-
-def _rot(axis: str, a: float) -> np.ndarray:
-    c, s = math.cos(a), math.sin(a)
-    if axis == "x":
-        return np.array([[1, 0, 0], [0, c, -s], [0, s, c]])
-    if axis == "y":
-        return np.array([[c, 0, s], [0, 1, 0], [-s, 0, c]])
-    return np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]])
 
 
 def _v(x) -> str:
@@ -161,7 +153,7 @@ def build_mjcf(
         'zaxis="0 1 0" rgba="0.3 0.3 0.3 1"/>',
     ]
     for i, gamma in enumerate(LEG_ANGLES, start=1):
-        A = _rot("y", gamma) @ np.array([0.0, h_s, p["r_o"]])
+        A = rotation("y", gamma) @ np.array([0.0, h_s, p["r_o"]])
         lines.append(f'    <site name="A{i}" pos="{_v(A)}"/>')
     # Platform Q.
     lines += [
@@ -172,7 +164,7 @@ def build_mjcf(
         'rgba="0.2 0.5 0.8 0.8"/>',
     ]
     for i, gamma in enumerate(LEG_ANGLES, start=1):
-        C = _rot("y", gamma) @ np.array([0.0, -h_s, p["r_Q"]])
+        C = rotation("y", gamma) @ np.array([0.0, -h_s, p["r_Q"]])
         lines.append(f'      <site name="C{i}" pos="{_v(C)}"/>')
     lines.append('    </body>')
     # Middle plane P with plate BA and the three legs.
@@ -183,9 +175,9 @@ def build_mjcf(
         f'      <geom type="cylinder" size="{_v(p["r_p"])} 0.005" zaxis="0 1 0"/>',
     ]
     for i, gamma in enumerate(LEG_ANGLES, start=1):
-        Ry = _rot("y", gamma)
-        Ru, Rd = _rot("z", -math.pi / 2), _rot("z", math.pi / 2)
-        Rx = _rot("x", -math.pi / 2)
+        Ry = rotation("y", gamma)
+        Ru, Rd = rotation("z", -math.pi / 2), rotation("z", math.pi / 2)
+        Rx = rotation("x", -math.pi / 2)
         mm = min_moment
         pos_u, quat_u = _v(Ru @ [-h_r, 0, 0]), _v(_quat(Ru @ Rx))
         pos_d, quat_d = _v(Rd @ [-h_r, 0, 0]), _v(_quat(Rd @ Rx))

@@ -34,6 +34,7 @@ from typing import NamedTuple
 import numpy as np
 import pinocchio as pin
 
+from ctjax.bridges import rotation
 from ctjax.geometry import BODY_NAMES, COORD_NAMES, LEG_ANGLES
 from ctjax.params import Params
 
@@ -78,15 +79,6 @@ def _f(x) -> float:
     return float(np.asarray(x))
 
 
-def _rot(axis: str, a: float) -> np.ndarray:
-    c, s = math.cos(a), math.sin(a)
-    if axis == "x":
-        return np.array([[1, 0, 0], [0, c, -s], [0, s, c]])
-    if axis == "y":
-        return np.array([[c, 0, s], [0, 1, 0], [-s, 0, c]])
-    return np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]])
-
-
 def _se3(R=None, p=None) -> pin.SE3:
     return pin.SE3(np.eye(3) if R is None else np.asarray(R, float),
                    np.zeros(3) if p is None else np.asarray(p, float))
@@ -112,8 +104,8 @@ def hinge_placement(sign: float, h_r: float) -> pin.SE3:
 
     ``sign = -1`` for the upper hinge, ``+1`` for the lower (Eq. 4).
     """
-    Rz = _rot("z", sign * math.pi / 2)
-    return _se3(Rz @ _rot("x", -math.pi / 2), Rz @ np.array([-h_r, 0.0, 0.0]))
+    Rz = rotation("z", sign * math.pi / 2)
+    return _se3(Rz @ rotation("x", -math.pi / 2), Rz @ np.array([-h_r, 0.0, 0.0]))
 
 
 def build_model(params: Params) -> PinocchioRobot:
@@ -138,7 +130,7 @@ def build_model(params: Params) -> PinocchioRobot:
 
     tips, points = {}, {}
     for i, gamma in enumerate(LEG_ANGLES, start=1):
-        Ry = _rot("y", gamma)
+        Ry = rotation("y", gamma)
         jRA = model.addJoint(jP, pin.JointModelRZ(), _se3(Ry, Ry @ [0, 0, p["r_p"]]), f"beta{i}")
         body(jRA, f"RA{i}", p["m_RA"], [0.0, 0.0, p["d_CRA"]], p["I_RA"])
         jSA = model.addJoint(jRA, pin.JointModelPZ(), _se3(p=[0, 0, -p["r_p"]]), f"b{i}")
