@@ -17,12 +17,10 @@ and the others listed in ``EXPERIMENTS`` below as they exist.  ``--quick`` passe
 from __future__ import annotations
 
 import argparse
-import importlib
+import subprocess
 import sys
 import time
 from pathlib import Path
-
-sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 # (module in experiments/, sub-folder of the results)
 EXPERIMENTS: list[tuple[str, str]] = [
@@ -33,12 +31,28 @@ EXPERIMENTS: list[tuple[str, str]] = [
 ]
 
 
+def _run_one(module: str, argv: list[str], timeout_s: float) -> int:
+    """Run one experiment in its own process (so one engine's threads never share a process
+    with another experiment's JAX runtime), with a time limit and one retry on a time-out:
+    JAX 0.10's CPU runtime has been seen to hang, rarely, inside a jitted call."""
+    cmd = [sys.executable, str(Path(__file__).resolve().parent / f"{module}.py"), *argv]
+    for attempt in (1, 2):
+        try:
+            return subprocess.run(cmd, timeout=timeout_s).returncode
+        except subprocess.TimeoutExpired:
+            print(f"   {module}: no result after {timeout_s:.0f} s (attempt {attempt}); "
+                  + ("retrying" if attempt == 1 else "giving up"), flush=True)
+    return 1
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--output", type=Path, default=Path("results"), help="results folder (default ./results)")
     ap.add_argument("--quick", action="store_true", help="quick versions of every experiment")
     ap.add_argument("--only", nargs="*", default=None, metavar="NAME",
                     help="run only these experiments (module names)")
+    ap.add_argument("--timeout", type=float, default=1800.0,
+                    help="seconds one experiment may take before it is retried once (default 1800)")
     args = ap.parse_args(argv)
     failed = []
     for module, folder in EXPERIMENTS:
@@ -46,14 +60,10 @@ def main(argv: list[str] | None = None) -> int:
             continue
         print(f"== {module} -> {args.output / folder}", flush=True)
         t0 = time.perf_counter()
-        mod = importlib.import_module(module)
         sub = ["--output", str(args.output / folder)] + (["--quick"] if args.quick else [])
-        try:
-            rc = mod.main(sub)
-        except Exception as exc:  # report and go on: one broken experiment keeps the others
-            print(f"   FAILED: {type(exc).__name__}: {exc}", flush=True)
-            rc = 1
+        rc = _run_one(module, sub, args.timeout)
         if rc:
+            print(f"   FAILED (exit {rc})", flush=True)
             failed.append(module)
         print(f"   ({time.perf_counter() - t0:.0f} s)", flush=True)
     if failed:
