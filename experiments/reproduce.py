@@ -33,8 +33,8 @@ EXPERIMENTS: list[tuple[str, str]] = [
 
 def _run_one(module: str, argv: list[str], timeout_s: float) -> int:
     """Run one experiment in its own process (so one engine's threads never share a process
-    with another experiment's JAX runtime), with a time limit and one retry on a time-out:
-    JAX 0.10's CPU runtime has been seen to hang, rarely, inside a jitted call."""
+    with another experiment's JAX runtime), with a time limit and one retry on a time-out, in
+    case a jitted call hangs (README, "Tests": the jaxlib LAPACK deadlock ctjax avoids)."""
     cmd = [sys.executable, str(Path(__file__).resolve().parent / f"{module}.py"), *argv]
     for attempt in (1, 2):
         try:
