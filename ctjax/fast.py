@@ -55,6 +55,7 @@ from jax import lax
 
 from ctjax.dynamics import ReducedModel
 from ctjax.geometry import LEG_ANGLES, home_configuration
+from ctjax.integrators import rk4_stages
 from ctjax.kinematics import _MAX_ITER, ACCEPT_TOL, NEWTON_TOL, KinematicsSolution
 from ctjax.params import Params
 
@@ -807,14 +808,11 @@ def _state_derivative(params: Params, x, efforts, xp_guess):
 
 
 def _rk4_step(params: Params, x, xp_guess, u0, u1, dt):
-    u_mid = 0.5 * (u0 + u1)
-    k1, xp1, ok1 = _state_derivative(params, x, u0, xp_guess)
-    k2, xp2, ok2 = _state_derivative(params, x + 0.5 * dt * k1, u_mid, xp1)
-    k3, xp3, ok3 = _state_derivative(params, x + 0.5 * dt * k2, u_mid, xp2)
-    k4, xp4, ok4 = _state_derivative(params, x + dt * k3, u1, xp3)
-    x_next = x + (dt / 6.0) * (k1 + 2 * k2 + 2 * k3 + k4)
-    sol = _forward_kinematics(params, x_next[:6], xp4)
-    return x_next, sol.q[:18], ok1 & ok2 & ok3 & ok4 & sol.converged
+    def project(xa, xp):
+        sol = _forward_kinematics(params, xa, xp)
+        return sol.q[:18], sol.converged
+
+    return rk4_stages(lambda xs, u, xp: _state_derivative(params, xs, u, xp), project, x, xp_guess, u0, u1, dt)
 
 
 def state_derivative(params: Params, x: jax.Array, efforts: jax.Array, xp_guess: jax.Array):

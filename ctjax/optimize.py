@@ -62,7 +62,7 @@ from ctjax.geometry import home_configuration
 from ctjax.inverse_dynamics import inverse_dynamics
 from ctjax.kinematics import ACCEPT_TOL, forward_kinematics, inverse_kinematics
 from ctjax.params import Params
-from ctjax.simulation import rk4_step
+from ctjax.simulation import STATUS_NAMES, rk4_step, rollout_adaptive
 
 __all__ = [
     "TrajOptProblem", "SolverOptions", "TrajOptResult", "History", "TrajOptError",
@@ -691,28 +691,38 @@ def segment_trajectory(params: Params, problem: TrajOptProblem, efforts, nodes):
 
 
 def verify(params: Params, problem: TrajOptProblem, efforts, xa_goal, pose_goal,
-           refine: int = 4) -> dict:
-    """Re-simulate the efforts (single shooting from the start) with RK4 at ``dt/refine``
-    and report the final errors: ``pose_error`` (max-norm of Q's pose minus the goal,
-    m and rad), ``velocity_error`` (max-norm of the final Ẋa), ``actuator_error``,
-    ``max_limit_excess`` along every step (m or rad, ≤ 0 when inside the limits).
+           rtol: float = 1e-10, atol: float = 1e-12) -> dict:
+    """Re-simulate the efforts from the start (single shooting) with the simulator's
+    adaptive Dormand–Prince 5(4) integrator (:func:`ctjax.simulation.rollout_adaptive`,
+    tolerances ``rtol``, ``atol``), independent of the optimiser's fixed-step RK4, and
+    report the final errors: ``pose_error`` (max-norm of Q's pose minus the goal, m and
+    rad), ``velocity_error`` (max-norm of the final Ẋa), ``actuator_error``,
+    ``max_limit_excess`` along the motion (m or rad, ≤ 0 inside the limits), sampled at
+    every RK4 step time (the output grid also keeps steps off the efforts' kinks).
 
-    A fine fixed-step RK4 stands in for the adaptive integrator of the simulator
-    issue, which is not on this branch yet."""
-    fine = dataclasses.replace(problem, dt=problem.dt / refine)
+    The open-loop motion is unstable (growth ≈ 12 1/s, the simulator issue), so this
+    amplifies the RK4 model's discretisation error over the horizon; the errors say how
+    far the optimiser's discrete model is from the continuous dynamics.
+    """
     x0 = start_state(params, problem)
-    X, XP, ok = _rollout_jit(params, fine, x0, jnp.asarray(efforts))
-    X = np.asarray(X)
+    xp0 = home_configuration(params, problem.b_start, check=False)[:18]
+    t_nodes = jnp.linspace(0.0, problem.T, problem.n_intervals + 1)
+    t_out = jnp.linspace(0.0, problem.T, problem.n_intervals * problem.steps_per_interval + 1)
+    res = _adaptive_jit(params, x0, xp0, t_nodes, jnp.asarray(efforts, jnp.float64), t_out, rtol, atol)
+    X = np.asarray(res.x)
     xf = X[-1]
-    q_end = np.asarray(forward_kinematics(params, jnp.asarray(xf[:6]), XP[-1]).q)
+    q_end = np.asarray(forward_kinematics(params, jnp.asarray(xf[:6]), res.xp[-1]).q)
     b_min, b_max, beta_max = (float(v) for v in problem.limits(params))
     excess = max(np.abs(X[:, :3]).max() - beta_max, X[:, 3:6].max() - b_max,
                  b_min - X[:, 3:6].min())
-    return {"integrator": f"RK4, dt = {fine.dt:g} s (fixed step, single shooting)",
+    return {"integrator": f"Dormand-Prince 5(4), rtol {rtol:g}, atol {atol:g} (adaptive, single shooting)",
+            "steps": int(res.n_steps), "status": STATUS_NAMES[int(res.status)],
             "pose_error": float(np.abs(q_end[:6] - np.asarray(pose_goal)).max()),
             "actuator_error": float(np.abs(xf[:6] - np.asarray(xa_goal)).max()),
             "velocity_error": float(np.abs(xf[6:]).max()),
-            "max_limit_excess": float(excess), "kinematics_ok": bool(ok)}
+            "max_limit_excess": float(excess), "kinematics_ok": bool(res.ok)}
 
 
+_adaptive_jit = jax.jit(lambda p, x0, xp0, tt, tu, to, rtol, atol: rollout_adaptive(
+    p, x0, xp0, tt, tu, to, rtol=rtol, atol=atol, cond_max=None), static_argnums=(6, 7))
 _rollout_jit = jax.jit(rollout, static_argnums=1)

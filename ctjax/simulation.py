@@ -44,6 +44,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ctjax._config import ensure_x64
+from ctjax.integrators import rk4_stages
 from ctjax.kinematics import forward_kinematics, singularity_measure
 from ctjax.params import Params
 from ctjax.virtual_work import forward_dynamics
@@ -110,14 +111,13 @@ def rk4_step(
     configuration at ``x_next`` (the warm start of the next step), ``converged`` is
     True when every kinematics solve of the step converged.
     """
-    u_mid = 0.5 * (u0 + u1)
-    k1, xp1, ok1 = state_derivative(params, x, u0, xp_guess)
-    k2, xp2, ok2 = state_derivative(params, x + 0.5 * dt * k1, u_mid, xp1)
-    k3, xp3, ok3 = state_derivative(params, x + 0.5 * dt * k2, u_mid, xp2)
-    k4, _, ok4 = state_derivative(params, x + dt * k3, u1, xp3)
-    x_next = x + (dt / 6.0) * (k1 + 2 * k2 + 2 * k3 + k4)
-    sol = forward_kinematics(params, x_next[:6], xp1)
-    return x_next, sol.xp, ok1 & ok2 & ok3 & ok4 & sol.converged
+    return rk4_stages(lambda xs, u, xp: state_derivative(params, xs, u, xp),
+                      lambda xa, xp: _project(params, xa, xp), x, xp_guess, u0, u1, dt)
+
+
+def _project(params: Params, xa, xp):
+    sol = forward_kinematics(params, xa, xp)
+    return sol.xp, sol.converged
 
 
 # ------------------------------------------------------------------------ inputs
