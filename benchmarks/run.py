@@ -44,6 +44,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
+from jax.sharding import Mesh, NamedSharding, PartitionSpec  # noqa: E402
 
 import ctjax  # noqa: E402
 from ctjax import fast  # noqa: E402
@@ -82,6 +83,33 @@ def _temp_mb(compiled) -> float | None:
         return None
 
 
+def _use_cpu_devices(n: int) -> None:
+    """Ask JAX for ``n`` CPU devices; impossible once its backend has started (in-process
+    callers, e.g. a test), in which case the batches stay on the devices there are."""
+    if n < 1:
+        raise SystemExit(f"--devices must be at least 1, got {n}")
+    from jax._src import xla_bridge
+
+    if not xla_bridge.backends_are_initialized():
+        jax.config.update("jax_num_cpu_devices", n)
+    elif len(jax.devices()) != n:
+        print(f"[bench] JAX already started with {len(jax.devices())} CPU device(s); using those",
+              file=sys.stderr)
+
+
+def _rows(*arrays):
+    """Split row-batched arrays (B, ...) over all CPU devices along B (when it divides).
+
+    ctjax runs XLA with one intra-op thread (``ctjax/_config.py``: it avoids a jaxlib
+    LAPACK deadlock), so a batch uses several cores only as several CPU devices; the
+    batched functions are unchanged, XLA partitions them along the batch."""
+    devs = jax.devices()
+    if len(devs) == 1 or arrays[0].shape[0] % len(devs):
+        return arrays
+    sharding = NamedSharding(Mesh(np.array(devs), ("batch",)), PartitionSpec("batch"))
+    return tuple(jax.device_put(a, sharding) for a in arrays)
+
+
 # ------------------------------------------------------------------ states
 def _states(params, n: int, seed: int = 0):
     """``n`` closed configurations near the paper's workspace, rates and efforts."""
@@ -113,10 +141,9 @@ def bench_ctjax(params, cfg, out):
         if B is None:
             fd_us[key] = None
             continue
-        fb, comp[f"fd_b{label}"] = _compile(fast.forward_dynamics_batch, params, Q[:B],
-                                            XAD[:B], EFF[:B])
-        fd_us[key] = 1e6 * _median_time(lambda fb=fb, B=B: fb(params, Q[:B], XAD[:B], EFF[:B]),
-                                        cfg["repeats"]) / B
+        qb, vb, eb = _rows(Q[:B], XAD[:B], EFF[:B])
+        fb, comp[f"fd_b{label}"] = _compile(fast.forward_dynamics_batch, params, qb, vb, eb)
+        fd_us[key] = 1e6 * _median_time(lambda fb=fb, a=(qb, vb, eb): fb(params, *a), cfg["repeats"]) / B
     # accuracy beside the speed: the fast path against the reference at one state
     ref = jax.jit(ctjax.forward_dynamics)(params, q, xad, eff)
     out["fd_max_abs_diff_vs_reference"] = float(jnp.max(jnp.abs(ref - f1(params, q, xad, eff))))
@@ -126,9 +153,10 @@ def bench_ctjax(params, cfg, out):
     X = jnp.concatenate([Q[:B, 18:], XAD[:B]], 1)
     XP = Q[:B, :18]
     dt = 1e-3
+    xs, xps, us = _rows(X, XP, EFF[:B])
     st, comp[f"rk4_b{B}"] = _compile(lambda x, xp, u: fast.rk4_step_batch(params, x, xp, u, u, dt),
-                                     X, XP, EFF[:B])
-    rk_us[f"ctjax_b{B}"] = 1e6 * _median_time(lambda: st(X, XP, EFF[:B]), cfg["repeats"]) / B
+                                     xs, xps, us)
+    rk_us[f"ctjax_b{B}"] = 1e6 * _median_time(lambda: st(xs, xps, us), cfg["repeats"]) / B
     if B != 1024:
         rk_us["ctjax_b1024"] = None
     st1, comp["rk4_single"] = _compile(lambda x, xp, u: fast.rk4_step(params, x, xp, u, u, dt),
@@ -138,10 +166,9 @@ def bench_ctjax(params, cfg, out):
 
     # (c) inverse dynamics, batched (accelerations: reuse the efforts array as Ẍa)
     B = cfg["id_batch"]
-    idb, comp[f"id_b{B}"] = _compile(fast.inverse_dynamics_batch, params, Q[:B], XAD[:B],
-                                     EFF[:B] * 0.1)
-    id_us[f"ctjax_b{B}"] = 1e6 * _median_time(lambda: idb(params, Q[:B], XAD[:B], EFF[:B] * 0.1),
-                                              cfg["repeats"]) / B
+    qb, vb, ab = _rows(Q[:B], XAD[:B], EFF[:B] * 0.1)
+    idb, comp[f"id_b{B}"] = _compile(fast.inverse_dynamics_batch, params, qb, vb, ab)
+    id_us[f"ctjax_b{B}"] = 1e6 * _median_time(lambda: idb(params, qb, vb, ab), cfg["repeats"]) / B
 
     # (d) gradient of a rollout loss / the rollout
     T = cfg["rollout_steps"]
@@ -290,7 +317,7 @@ def _unavailable(out, keys, exc):
 def machine() -> dict:
     info = {"platform": platform.platform(), "python": platform.python_version(),
             "jax": jax.__version__, "cpu_count": os.cpu_count(),
-            "device": str(jax.devices()[0])}
+            "device": str(jax.devices()[0]), "devices": len(jax.devices())}
     try:
         cpu = subprocess.run(["lscpu"], capture_output=True, text=True, timeout=5).stdout
         for line in cpu.splitlines():
@@ -365,7 +392,11 @@ def main(argv=None) -> dict:
                     help="fewer sizes (skipped batches are null), 100-step rollout")
     ap.add_argument("--tiny", action="store_true", help="tiny sizes, for the CI smoke test")
     ap.add_argument("--json", metavar="FILE", help="write the numbers to FILE (JSON)")
+    ap.add_argument("--devices", type=int, default=os.cpu_count() or 1,
+                    help="CPU devices to split ctjax's batches over (default: one per core; "
+                         "mujoco.rollout uses one thread per core)")
     args = ap.parse_args(argv)
+    _use_cpu_devices(args.devices)
     mode = "tiny" if args.tiny else "quick" if args.quick else "full"
     cfg = CONFIGS[mode]
     t_start = time.perf_counter()

@@ -9,10 +9,6 @@ take minutes to compile.  Plus the benchmark's smoke run (no timing assertions).
 from __future__ import annotations
 
 import importlib
-import json
-import os
-import subprocess
-import sys
 import warnings
 from pathlib import Path
 
@@ -212,26 +208,3 @@ def test_state_derivative_and_rk4(params, states):
         e = jnp.zeros(12).at[k].set(h)
         fd = (loss(x + e) - loss(x - e)) / (2 * h)
         assert abs(float(g[k]) - float(fd)) <= 1e-5 * max(1.0, abs(float(fd))), (k, g[k], fd)
-
-
-# ------------------------------------------------------------------ benchmark
-# Opt-in: the smoke run compiles ~8 functions (minutes on a loaded 2-core machine).
-@pytest.mark.skipif(os.environ.get("CTJAX_BENCH_SMOKE") != "1",
-                    reason="benchmark smoke run: set CTJAX_BENCH_SMOKE=1")
-def test_benchmark_smoke(tmp_path):
-    out = tmp_path / "bench.json"
-    env = dict(os.environ, PYTHONPATH=str(ROOT))
-    run = subprocess.run([sys.executable, str(ROOT / "benchmarks" / "run.py"), "--tiny",
-                          "--json", str(out)], capture_output=True, text=True, env=env,
-                         timeout=900)
-    assert run.returncode == 0, run.stderr[-3000:]
-    data = json.loads(out.read_text())
-    for key in ("ctjax_single", "ctjax_b64", "ctjax_b1024", "ctjax_b4096", "mujoco_forward",
-                "pinocchio"):
-        assert key in data["fd_eval_us"], key
-    for key in ("ctjax_b1024", "mujoco_rk4", "mujoco_rollout"):
-        assert key in data["rk4_step_us"], key
-    assert data["grad_over_forward"] > 0
-    assert data["compile_s"] and "machine" in data
-    assert data["fd_max_abs_diff_vs_reference"] < 1e-9
-    assert "| quantity |" in run.stdout

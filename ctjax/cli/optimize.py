@@ -43,6 +43,7 @@ from ctjax.optimize import (
     segment_trajectory,
     verify,
 )
+from ctjax.workspace import singularity_warning
 
 COMMAND = "optimize"
 HELP = "minimum-effort efforts to reach a goal pose of Q at rest (ctjax solver or IPOPT)"
@@ -141,6 +142,7 @@ def run(args: argparse.Namespace) -> int:
                                                    *("d" + a for a in ACTIVE_NAMES)))})
     cols.update({n: q[:, i] for i, n in enumerate(PASSIVE_NAMES)})
     write_table(out / "motion.csv", cols)
+    singularity_warning(params, q, t=t, what="the optimised motion")
     hist = r["history"]
     write_table(out / "history.csv", {"iteration": np.arange(len(hist["cost"])), **hist})
     plot_efforts(out / "efforts.png", t_nodes, U, label=args.method)

@@ -38,6 +38,7 @@ from ctjax.cli._common import add_params_option, load_params
 from ctjax.geometry import ACTIVE_NAMES, PASSIVE_NAMES
 from ctjax.io import InputError, read_table, write_table
 from ctjax.trajectories import PATHS
+from ctjax.workspace import singularity_warning
 
 COMMAND = "simulate"
 HELP = ("forward-dynamics simulation from tabulated efforts (CSV in, CSV out), or the "
@@ -134,6 +135,8 @@ def run(args: argparse.Namespace) -> int:
     cols.update({name: XP[:, i] for i, name in enumerate(PASSIVE_NAMES)})
     cols["status"] = status
     write_table(args.output, cols)
+    if n:
+        singularity_warning(params, np.concatenate([XP, X[:, :6]], axis=1), t=times, what="the simulation")
     if code != STATUS_OK:
         print(f"ctjax simulate: the simulation stopped at t = {float(res.t_stop):.6g} s: "
               f"{STATUS_NAMES[code]} (the next step failed); wrote {n} rows up to there "
