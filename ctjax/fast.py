@@ -55,7 +55,7 @@ from jax import lax
 
 from ctjax.dynamics import ReducedModel
 from ctjax.geometry import LEG_ANGLES, home_configuration
-from ctjax.integrators import rk4_stages
+from ctjax.integrators import linear_inputs, rk4
 from ctjax.kinematics import _MAX_ITER, ACCEPT_TOL, NEWTON_TOL, KinematicsSolution
 from ctjax.params import Params
 
@@ -812,7 +812,8 @@ def _rk4_step(params: Params, x, xp_guess, u0, u1, dt):
         sol = _forward_kinematics(params, xa, xp)
         return sol.q[:18], sol.converged
 
-    return rk4_stages(lambda xs, u, xp: _state_derivative(params, xs, u, xp), project, x, xp_guess, u0, u1, dt)
+    return rk4(lambda xs, u, xp: _state_derivative(params, xs, u, xp), project, linear_inputs(u0, u1),
+               x, xp_guess, dt)
 
 
 def state_derivative(params: Params, x: jax.Array, efforts: jax.Array, xp_guess: jax.Array):

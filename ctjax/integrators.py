@@ -1,41 +1,70 @@
-"""Fixed-step integrators shared by every dynamics implementation (reference and fast path).
+"""Explicit Runge–Kutta steps with a loop-closure projection, shared by every dynamics
+implementation (the reference in :mod:`ctjax.simulation`, the fast path in :mod:`ctjax.fast`).
 
-The state is ``x = [Xa, Ẋa]`` (12, ...) with any trailing batch axes; the passive
-coordinates ``xp`` (18, ...) ride along as the warm start of each kinematics solve.
+The state is ``x = [Xa, Ẋa]`` (12, ...) with any trailing batch axes (the fast path's column
+layout); the passive coordinates ``xp`` (18, ...) ride along as the warm start of each
+kinematics solve.  The dynamics come in as callables, so this module depends on nothing
+but JAX:
+
+* ``derivative(x, u, xp_guess) -> (xdot, xp, converged)``: ``ẋ`` at state ``x`` under
+  efforts ``u`` (6, ...), with the passive coordinates it solved for;
+* ``inputs(c, x) -> u``: the efforts at fraction ``c`` of the step, at stage state ``x``
+  (a table interpolation, a feedback law);
+* ``project(xa, xp_guess) -> (xp, converged)``: the loop closure at the new actuators.
 """
 
 from __future__ import annotations
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
-# Classical RK4 as a loop over its four stages: stage offsets (of dt, times the previous stage's
-# slope), weights, and where in [u0, u1] each stage samples the efforts.
-_RK4_OFFSET = (0.0, 0.5, 0.5, 1.0)
-_RK4_WEIGHT = (1 / 6, 1 / 3, 1 / 3, 1 / 6)
-_RK4_INPUT = (0.0, 0.5, 0.5, 1.0)
+# Classical RK4 tableau.
+RK4_A = np.array([[0, 0, 0, 0], [0.5, 0, 0, 0], [0, 0.5, 0, 0], [0, 0, 1.0, 0]])
+RK4_B = np.array([1.0, 2.0, 2.0, 1.0]) / 6.0
+RK4_C = np.array([0.0, 0.5, 0.5, 1.0])
 
 
-def rk4_stages(derivative, project, x, xp_guess, u0, u1, dt):
-    """RK4 with a loop-closure projection, written once for every dynamics implementation.
+def explicit_rk_stages(derivative, inputs, x, xp_guess, h, A, C):
+    """Stage slopes of an explicit Runge–Kutta scheme (tableau ``A`` (s, s), ``C`` (s,)).
 
-    ``derivative(x, u, xp_guess) -> (xdot, xp, converged)`` and ``project(xa, xp_guess)
-    -> (xp, converged)``.  The four stages run as one ``lax.scan``, so XLA compiles the
-    dynamics once, not four times (compile of the step about halves; results equal the
-    unrolled form to round-off).  The projection at ``x_next`` is warm-started from the
-    last stage's passive coordinates (at ``x + dt k3``, the closest to ``x_next``).
+    The stages run as one ``fori_loop``: one copy of the dynamics in the program instead
+    of one per stage, the same arithmetic as the unrolled step, a half to a quarter of
+    its compile time.  Each stage's kinematics is warm-started from the previous one's.
+
+    Returns ``(K (s, *x.shape), xp of the first stage, xp of the last stage, converged)``.
     """
-    x = jnp.asarray(x, dtype=jnp.float64)
-    coeffs = tuple(jnp.asarray(c, dtype=x.dtype) for c in (_RK4_OFFSET, _RK4_WEIGHT, _RK4_INPUT))
+    s = A.shape[0]
+    A = jnp.asarray(A, x.dtype)
+    C = jnp.asarray(C, x.dtype)
 
-    def stage(carry, c):
-        k_prev, xp, acc, ok = carry
-        offset, weight, s = c
-        k, xp_new, ok_k = derivative(x + (offset * dt) * k_prev, u0 + s * (u1 - u0), xp)
-        return (k, xp_new, acc + weight * k, ok & ok_k), xp_new
+    def body(i, carry):
+        K, xp, xp_first, ok = carry
+        xi = x + h * jnp.tensordot(A[i], K, axes=1)
+        ki, xpi, oki = derivative(xi, inputs(C[i], xi), xp)
+        xp_first = jnp.where(i == 0, xpi, xp_first)
+        return K.at[i].set(ki), xpi, xp_first, ok & oki
 
-    zero = jnp.zeros_like(x)
-    (_, _, acc, ok), xps = jax.lax.scan(stage, (zero, xp_guess, zero, jnp.ones(x.shape[1:], bool)), coeffs)
-    x_next = x + dt * acc
-    xp_next, ok_p = project(x_next[:6], xps[-1])
+    K0 = jnp.zeros((s, *x.shape), x.dtype)
+    ok0 = jnp.ones(x.shape[1:], bool)
+    K, xp_last, xp_first, ok = jax.lax.fori_loop(0, s, body, (K0, xp_guess, xp_guess, ok0))
+    return K, xp_first, xp_last, ok
+
+
+def rk4(derivative, project, inputs, x, xp_guess, h):
+    """One classical RK4 step of length ``h`` (s), then the loop-closure projection.
+
+    The projection at ``x_next`` is warm-started from the last stage's passive
+    coordinates (at ``x + h k3``, the closest to ``x_next``).  Returns
+    ``(x_next, xp_next, converged)``, ``converged`` True when every solve converged.
+    """
+    x = jnp.asarray(x, jnp.float64)
+    K, _, xp_last, ok = explicit_rk_stages(derivative, inputs, x, xp_guess, h, RK4_A, RK4_C)
+    x_next = x + h * jnp.tensordot(jnp.asarray(RK4_B, x.dtype), K, axes=1)
+    xp_next, ok_p = project(x_next[:6], xp_last)
     return x_next, xp_next, ok & ok_p
+
+
+def linear_inputs(u0, u1):
+    """``inputs`` for efforts linear over the step from ``u0`` to ``u1``."""
+    return lambda c, _x: u0 + c * (u1 - u0)

@@ -44,7 +44,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ctjax._config import ensure_x64
-from ctjax.integrators import rk4_stages
+from ctjax.integrators import explicit_rk_stages, linear_inputs, rk4
 from ctjax.kinematics import forward_kinematics, singularity_measure
 from ctjax.params import Params
 from ctjax.virtual_work import forward_dynamics
@@ -111,8 +111,15 @@ def rk4_step(
     configuration at ``x_next`` (the warm start of the next step), ``converged`` is
     True when every kinematics solve of the step converged.
     """
-    return rk4_stages(lambda xs, u, xp: state_derivative(params, xs, u, xp),
-                      lambda xa, xp: _project(params, xa, xp), x, xp_guess, u0, u1, dt)
+    return rk4(_derivative(params), _projection(params), linear_inputs(u0, u1), x, xp_guess, dt)
+
+
+def _derivative(params: Params):
+    return lambda x, u, xp: state_derivative(params, x, u, xp)
+
+
+def _projection(params: Params):
+    return lambda xa, xp: _project(params, xa, xp)
 
 
 def _project(params: Params, xa, xp):
@@ -221,41 +228,19 @@ def _loop_residual(params, xp, xa):
 
 
 # ------------------------------------------------------------- fixed-step RK4
-_RK4_C = np.array([0.0, 0.5, 0.5, 1.0])
-_RK4_A = np.array([[0, 0, 0, 0], [0.5, 0, 0, 0], [0, 0.5, 0, 0], [0, 0, 1.0, 0]])
-_RK4_B = np.array([1.0, 2.0, 2.0, 1.0]) / 6.0
 
 
 def _explicit_rk(params, x, xp_guess, t, h, efforts_fn, A, C):
-    """Stages of an explicit Runge–Kutta scheme as a ``fori_loop``.
-
-    One copy of :func:`state_derivative` in the loop body instead of one per stage:
-    the same arithmetic as the unrolled step, about a quarter of the compile time.
-    Returns ``(K (s, 12), xp of the first stage, xp of the last stage, converged)``.
-    """
-    s = A.shape[0]
-    A = jnp.asarray(A)
-    C = jnp.asarray(C)
-
-    def body(i, carry):
-        K, xp, xp_first, ok = carry
-        xi = x + h * (A[i] @ K)
-        ki, xpi, oki = state_derivative(params, xi, efforts_fn(t + C[i] * h, xi), xp)
-        xp_first = jnp.where(i == 0, xpi, xp_first)
-        return K.at[i].set(ki), xpi, xp_first, ok & oki
-
-    K0 = jnp.zeros((s, x.shape[0]), x.dtype)
-    K, xp_last, xp_first, ok = jax.lax.fori_loop(
-        0, s, body, (K0, xp_guess, xp_guess, jnp.array(True)))
-    return K, xp_first, xp_last, ok
+    """Stages of an explicit RK scheme at time ``t`` with efforts ``efforts_fn(t, x)``
+    (:func:`ctjax.integrators.explicit_rk_stages`)."""
+    return explicit_rk_stages(_derivative(params), lambda c, xs: efforts_fn(t + c * h, xs),
+                              x, xp_guess, h, A, C)
 
 
 def _rk4_law(params, x, xp_guess, t, dt, efforts_fn):
     """RK4 step with efforts ``efforts_fn(t, x)`` at each stage; as :func:`rk4_step`."""
-    K, xp1, _, ok = _explicit_rk(params, x, xp_guess, t, dt, efforts_fn, _RK4_A, _RK4_C)
-    x_next = x + dt * (jnp.asarray(_RK4_B) @ K)
-    sol = forward_kinematics(params, x_next[:6], xp1)
-    return x_next, sol.xp, ok & sol.converged
+    return rk4(_derivative(params), _projection(params), lambda c, xs: efforts_fn(t + c * dt, xs),
+               x, xp_guess, dt)
 
 
 def _efforts_fn(table_t, table_u, feedback, fb_args):
