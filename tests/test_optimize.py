@@ -42,12 +42,6 @@ FEASIBLE = 1e-6         # goal pose / final velocity / continuity tolerance of t
 FD_REL = 1e-5           # central differences with h = 1e-6 on an O(1) merit: O(h^2) + round-off/h
 
 
-# The solver tests compile the whole jitted SQP (minutes of XLA CPU compile on a
-# 2-core machine): too slow for CI's 10-minute budget until the fast path lands.
-# Run them with `python -m pytest -m slow tests/test_optimize.py`.
-SLOW = pytest.mark.slow
-
-
 @pytest.fixture(scope="module")
 def params():
     with pytest.warns(ctjax.ParamsWarning):  # the paper's I_Q (MODEL.md)
@@ -83,7 +77,6 @@ def test_effort_cost_is_exact_integral():
     assert abs(float(effort_cost(SMALL, jnp.asarray(U))) - ref) < 1e-7 * ref
 
 
-@SLOW
 def test_merit_gradient_matches_finite_differences(params, goal, init):
     """The solver's gradient of the merit ``E + λᵀc + ρ/2 |c|²`` in the controls and node
     states (``2Hu + Cᵀ(λ + ρc)``, ``C`` by forward-mode autodiff through the RK4 rollout
@@ -147,7 +140,6 @@ def test_casadi_model_matches_ctjax(params):
         assert np.abs(xn_c - xn_j).max() <= ROUND_OFF * (1 + np.abs(xn_j).max())
 
 
-@SLOW
 def test_jax_solution_feasible(jax_solution, params, goal):
     r = jax_solution
     assert bool(r.converged) and bool(r.kinematics_ok)
@@ -157,7 +149,6 @@ def test_jax_solution_feasible(jax_solution, params, goal):
     assert np.abs(np.asarray(r.continuity)).max() <= FEASIBLE
 
 
-@SLOW
 def test_same_optimum_as_ipopt(jax_solution, params, goal, init):
     """ctjax's solver and IPOPT on the same discretised problem: same cost, both feasible."""
     from ctjax.ipopt_baseline import IpoptBaseline
@@ -173,7 +164,6 @@ def test_same_optimum_as_ipopt(jax_solution, params, goal, init):
     assert np.abs(np.asarray(jax_solution.efforts) - ip.efforts).max() <= 1e-2 * peak
 
 
-@SLOW
 def test_batch_equals_one_at_a_time(params, jax_solution, goal, init):
     """A vmapped solve over goals gives each goal's unbatched answer."""
     other = dataclass_goal(params, (0.0, 0.01, 0.0), (0.0, -0.04, 0.0))
