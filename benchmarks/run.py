@@ -48,6 +48,7 @@ from jax.sharding import Mesh, NamedSharding, PartitionSpec  # noqa: E402
 
 import ctjax  # noqa: E402
 from ctjax import fast  # noqa: E402
+from ctjax._config import backend_started  # noqa: E402
 
 UNAVAILABLE = "unavailable"
 
@@ -88,9 +89,7 @@ def _use_cpu_devices(n: int) -> None:
     callers, e.g. a test), in which case the batches stay on the devices there are."""
     if n < 1:
         raise SystemExit(f"--devices must be at least 1, got {n}")
-    from jax._src import xla_bridge
-
-    if not xla_bridge.backends_are_initialized():
+    if not backend_started():
         jax.config.update("jax_num_cpu_devices", n)
     elif len(jax.devices()) != n:
         print(f"[bench] JAX already started with {len(jax.devices())} CPU device(s); using those",

@@ -36,7 +36,8 @@ class RuntimeThreadsWarning(RuntimeWarning):
     """JAX's CPU client was created before ctjax could limit it to one intra-op thread."""
 
 
-def _backend_started() -> bool:
+def backend_started() -> bool:
+    """Whether JAX has created its backends (after which thread and device counts are fixed)."""
     try:
         from jax._src import xla_bridge
 
@@ -45,7 +46,7 @@ def _backend_started() -> bool:
         return False
 
 
-if _SET_BY_CTJAX and _backend_started():
+if _SET_BY_CTJAX and backend_started():
     warnings.warn(
         "JAX's CPU backend was started before ctjax was imported, so ctjax could not limit it to one "
         "intra-op thread (PJRT_NPROC=1); jaxlib 0.10's batched LAPACK kernels can then deadlock (a "

@@ -711,7 +711,7 @@ def verify(params: Params, problem: TrajOptProblem, efforts, xa_goal, pose_goal,
     res = _adaptive_jit(params, x0, xp0, t_nodes, jnp.asarray(efforts, jnp.float64), t_out, rtol, atol)
     X = np.asarray(res.x)
     xf = X[-1]
-    q_end = np.asarray(forward_kinematics(params, jnp.asarray(xf[:6]), res.xp[-1]).q)
+    q_end = np.concatenate([np.asarray(res.xp[-1]), xf[:6]])  # the integrator's closed loop at T
     b_min, b_max, beta_max = (float(v) for v in problem.limits(params))
     excess = max(np.abs(X[:, :3]).max() - beta_max, X[:, 3:6].max() - b_max,
                  b_min - X[:, 3:6].min())
@@ -725,4 +725,3 @@ def verify(params: Params, problem: TrajOptProblem, efforts, xa_goal, pose_goal,
 
 _adaptive_jit = jax.jit(lambda p, x0, xp0, tt, tu, to, rtol, atol: rollout_adaptive(
     p, x0, xp0, tt, tu, to, rtol=rtol, atol=atol, cond_max=None), static_argnums=(6, 7))
-_rollout_jit = jax.jit(rollout, static_argnums=1)

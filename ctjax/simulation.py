@@ -119,12 +119,11 @@ def _derivative(params: Params):
 
 
 def _projection(params: Params):
-    return lambda xa, xp: _project(params, xa, xp)
+    def project(xa, xp):
+        sol = forward_kinematics(params, xa, xp)
+        return sol.xp, sol.converged
 
-
-def _project(params: Params, xa, xp):
-    sol = forward_kinematics(params, xa, xp)
-    return sol.xp, sol.converged
+    return project
 
 
 # ------------------------------------------------------------------------ inputs
@@ -228,8 +227,6 @@ def _loop_residual(params, xp, xa):
 
 
 # ------------------------------------------------------------- fixed-step RK4
-
-
 def _explicit_rk(params, x, xp_guess, t, h, efforts_fn, A, C):
     """Stages of an explicit RK scheme at time ``t`` with efforts ``efforts_fn(t, x)``
     (:func:`ctjax.integrators.explicit_rk_stages`)."""

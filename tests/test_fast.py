@@ -3,14 +3,13 @@
 References: ``ctjax.kinematics.forward_kinematics``, ``ctjax.virtual_work`` (Eq. 37–40),
 ``ctjax.inverse_dynamics`` (Eq. 30/40) and ``ctjax.simulation``.  Gradients are compared
 with the reference's autodiff, or with central differences where the reference would
-take minutes to compile.  Plus the benchmark's smoke run (no timing assertions).
+take minutes to compile.  (The benchmark's smoke run is tests/test_benchmark_smoke.py.)
 """
 
 from __future__ import annotations
 
 import importlib
 import warnings
-from pathlib import Path
 
 import jax
 import jax.numpy as jnp
@@ -23,7 +22,6 @@ from ctjax.kinematics import KinematicsError
 
 reference_id = importlib.import_module("ctjax.inverse_dynamics")
 
-ROOT = Path(__file__).resolve().parents[1]
 N_STATES = 8
 # Both Newton solves stop at |f| < 1e-13 m; cond(J_p) is O(10–100) here, so two roots
 # found from different iterates agree to ~1e-11 in q (m, rad).
