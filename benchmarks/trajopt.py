@@ -64,13 +64,18 @@ def main(argv=None):
     ap.add_argument("--batch", type=int, default=64, help="goals in the batch part (0: skip)")
     ap.add_argument("--ipopt-batch", type=int, default=None,
                     help="IPOPT solves of the batch part actually run (default: all)")
-    ap.add_argument("--hessian", default="exact", choices=("exact", "limited-memory"))
+    ap.add_argument("--jax-max-iter", type=int, default=None, help="ctjax trial-point limit")
+    ap.add_argument("--progress", action="store_true", help="print each solver's iterations")
+    ap.add_argument("--ipopt-hessian", default="exact", choices=("exact", "limited-memory"))
+    ap.add_argument("--ipopt-max-time", type=float, default=None,
+                    help="IPOPT wall-time limit per solve, s (its time is then a lower bound)")
     ap.add_argument("--ipopt-jit", action="store_true", help="CasADi C code generation")
     ap.add_argument("--output", type=Path, default=None, help="write results.json here")
     args = ap.parse_args(argv)
     params = ctjax.Params.paper()
     problem = SMALL if args.quick else TrajOptProblem()
-    opts = SolverOptions()
+    opts = SolverOptions(progress=args.progress,
+                         **({} if args.jax_max_iter is None else {"max_iter": args.jax_max_iter}))
     print(f"machine: {platform.processor() or platform.machine()}, {os.cpu_count()} cores, "
           f"jax {jax.__version__} on {jax.devices()[0].platform}")
     print(f"problem: T = {problem.T} s, {problem.n_intervals} intervals, dt = {problem.dt} s")
@@ -85,19 +90,26 @@ def main(argv=None):
     r = jax.block_until_ready(comp(params, xa, init))
     jax_solve = time.perf_counter() - t0
     rows = {"ctjax": dict(cost=float(r.cost), violation=float(r.violation),
-                          iterations=int(r.iterations), compile_s=jax_compile,
+                          iterations=int(r.iterations), evaluations=int(r.evaluations),
+                          compile_s=jax_compile,
                           solve_s=jax_solve, converged=bool(r.converged))}
     # ---- IPOPT
-    base = IpoptBaseline(params, problem, hessian=args.hessian, jit=args.ipopt_jit)
+    print(f"ctjax: cost {float(r.cost):.10g}, violation {float(r.violation):.2e}, "
+          f"{int(r.iterations)} steps, compile {jax_compile:.1f} s, solve {jax_solve:.1f} s",
+          flush=True)
+    base = IpoptBaseline(params, problem, hessian=args.ipopt_hessian, jit=args.ipopt_jit,
+                         max_wall_time=args.ipopt_max_time, print_level=5 if args.progress else 0)
     init_np = tuple(np.asarray(v) for v in init)
     ip = base.solve(np.asarray(xa), init_np)
     rows["ipopt"] = dict(cost=ip.cost, violation=ip.violation, iterations=ip.iterations,
-                         compile_s=ip.build_s, solve_s=ip.solve_s, converged=ip.success)
+                         compile_s=ip.build_s, solve_s=ip.solve_s, converged=ip.success,
+                         status=ip.status)
     print(f"\n{'':10s}{'cost':>16s}{'violation':>12s}{'iters':>7s}{'compile s':>11s}"
           f"{'solve s':>10s}")
     for k, v in rows.items():
         print(f"{k:10s}{v['cost']:16.10g}{v['violation']:12.2e}{v['iterations']:7d}"
-              f"{v['compile_s']:11.2f}{v['solve_s']:10.2f}")
+              f"{v['compile_s']:11.2f}{v['solve_s']:10.2f}  "
+              f"{'converged' if v['converged'] else 'NOT converged'} {v.get('status', '')}")
     rel = abs(rows["ctjax"]["cost"] - rows["ipopt"]["cost"]) / rows["ipopt"]["cost"]
     print(f"relative cost difference {rel:.2e}; solve-time ratio ctjax/ipopt "
           f"{jax_solve / ip.solve_s:.3f}")

@@ -52,11 +52,13 @@ class IpoptBaseline:
     ``"limited-memory"`` (L-BFGS).  ``tol``: IPOPT's ``tol`` and ``constr_viol_tol``.
     ``jit``: compile the NLP's functions to C (needs a C compiler; the first solve
     pays the compile, counted in ``build_s`` only if :meth:`solve` is called once).
+    ``max_wall_time``: IPOPT's wall-clock limit per solve, s (None: no limit).
     """
 
     def __init__(self, params: Params, problem: TrajOptProblem | None = None, *,
                  hessian: str = "exact", tol: float = 1e-10, max_iter: int = 500,
-                 print_level: int = 0, model: CasadiModel | None = None, jit: bool = False):
+                 print_level: int = 0, model: CasadiModel | None = None, jit: bool = False,
+                 max_wall_time: float | None = None):
         t0 = time.perf_counter()
         problem = TrajOptProblem() if problem is None else problem
         self.params, self.problem = params, problem
@@ -88,7 +90,8 @@ class IpoptBaseline:
         opti.solver("ipopt", plugin, {
             "tol": tol, "constr_viol_tol": tol, "print_level": print_level,
             "max_iter": max_iter, "hessian_approximation": hessian,
-            "mu_strategy": "adaptive"})
+            "mu_strategy": "adaptive",
+            **({} if max_wall_time is None else {"max_wall_time": float(max_wall_time)})})
         self.opti, self.U, self.Xi, self.x0, self.xg, self.XPg = opti, U, Xi, x0, xg, XPg
         self.cost, self.F = cost, F
         self.build_s = time.perf_counter() - t0

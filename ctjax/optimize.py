@@ -35,10 +35,18 @@ implicit-function derivatives of forward kinematics), and each iteration solves 
 dense KKT system ``[2H + ρG_AᵀG_A, Cᵀ; C, 0] [dz; λ] = −[∇E + …; c]`` for the step and
 the continuity multipliers.  The limits ``g(z) = Gz − h ≤ 0`` (linear in the node
 states) enter as augmented-Lagrangian terms ``1/(2ρ) Σ (max(0, μ + ρg)² − μ²)`` with a
-first-order update of ``μ``.  Globalisation: backtracking on the ℓ1 merit
-``E + ν|c|₁`` (``ν`` ≥ twice the largest multiplier).  The curvature of the constraints
-weighted by the multipliers is left out, so convergence is fast-linear rather than
-quadratic; on these problems the violation falls by one to two orders per iteration.
+first-order update of ``μ``.  Globalisation: a filter line search (Wächter & Biegler's,
+IPOPT's constants): a trial point is taken when no earlier (violation, objective)
+pair dominates it and it improves the objective (Armijo, for a descent step near
+feasibility) or the violation.  An ℓ1-merit line search was used first and stalled:
+near feasibility its penalty weight (twice the largest multiplier) makes the
+second-order growth of the violation along a full step outweigh the cost decrease, so
+it took steps of a few per cent and crawled (the Maratos effect).  The curvature of the
+constraints weighted by the multipliers is left out (Gauss–Newton), so convergence is
+linear: on the small test problem the step shrinks by a factor of about 0.65 per
+iteration.  (Exact second derivatives of the segments, tried, converged in 11 steps on
+the small problem but did not fit in memory for the full one, and an
+SR1 approximation of them diverged.)
 Why not single shooting, or a penalty method: see above for conditioning; an
 augmented Lagrangian with Levenberg–Marquardt inner steps was tried first and needed
 penalties of order 1e6 × the cost curvature (efforts move the state little over one
@@ -145,10 +153,10 @@ class SolverOptions:
     ``tol_violation``: max-norm of the continuity residuals and limit excesses at the
     solution (state units: rad, m, rad/s, m/s); ``tol_stationarity``: max-norm of the
     Lagrangian's gradient relative to ``1 + |∇E|``; ``tol_step``: or a step below this
-    (relative to ``1 + |z|``); ``max_iter``: iterations (history length); ``rho0``:
-    penalty of the limit rows relative to the cost Hessian's scale; ``damping0``:
-    regularisation of the KKT matrix's primal block (relative); ``progress``: print one
-    line per iteration.
+    (relative to ``1 + |z|``); ``max_iter``: trial points (linearisations, the history
+    length); ``rho0``: penalty of the limit rows relative to the cost Hessian's scale;
+    ``damping0``: regularisation of the KKT matrix's primal block (relative);
+    ``progress``: print one line per trial.
     """
 
     max_iter: int = 60
@@ -161,9 +169,10 @@ class SolverOptions:
 
 
 class History(NamedTuple):
-    """Per-iteration record, each (max_iter,) (NaN after the last iteration): effort cost,
-    max constraint violation, Lagrangian gradient max-norm (relative), accepted step
-    max-norm, step length tried, ℓ1 merit."""
+    """Per-trial record, each (max_iter,) (NaN after the last trial): effort cost, max
+    constraint violation, Lagrangian gradient max-norm (relative), accepted step
+    max-norm (0 for a rejected trial), step length tried, objective (effort cost plus
+    the limits' augmented-Lagrangian term) at the accepted point."""
 
     cost: jax.Array
     violation: jax.Array
@@ -179,7 +188,8 @@ class TrajOptResult(NamedTuple):
     ``efforts`` (N+1, 6) node efforts ``[T1..3, F1..3]``; ``nodes`` (N+1, 12) the node
     states ``[Xa, Ẋa]`` (``nodes[0]`` the start, ``nodes[-1]`` the goal at rest);
     ``cost`` (); ``violation`` () the max-norm of the constraint residuals;
-    ``continuity`` (N, 12); ``iterations`` () LM steps taken; ``converged`` () the
+    ``continuity`` (N, 12); ``iterations`` () SQP steps accepted; ``evaluations`` ()
+    trial points linearised (accepted or not; one row of ``history`` each); ``converged`` () the
     tolerances were met; ``kinematics_ok`` () every forward-kinematics solve converged;
     ``multipliers`` (N, 12) of the continuity constraints; ``history``.
     """
@@ -190,6 +200,7 @@ class TrajOptResult(NamedTuple):
     violation: jax.Array
     continuity: jax.Array
     iterations: jax.Array
+    evaluations: jax.Array
     converged: jax.Array
     kinematics_ok: jax.Array
     multipliers: jax.Array
@@ -465,20 +476,22 @@ class _State(NamedTuple):
     c: jax.Array           # (12N,) continuity at z
     C: jax.Array           # (12N, nz) its Jacobian
     ok: jax.Array
-    dz: jax.Array          # Gauss–Newton step from z
-    z_unused: jax.Array
-    pred: jax.Array        # predicted merit decrease along dz
-    phi: jax.Array         # ℓ1 merit at z
+    dz: jax.Array          # SQP step from z
+    f: jax.Array           # objective (effort + limit terms) at z
+    theta: jax.Array       # |c|₁ at z
+    gdz: jax.Array         # ∇f · dz
+    filt: jax.Array        # (max_iter + 1, 2) filter entries (θ, f); +inf = empty
     lam: jax.Array         # continuity multipliers (12N,)
     mu: jax.Array          # limit multipliers
-    nu: jax.Array          # ℓ1 penalty weight
     alpha: jax.Array       # step length of the pending trial
-    k: jax.Array
+    k: jax.Array           # trials (= linearisations) so far
+    n_acc: jax.Array       # accepted steps so far
     done: jax.Array
     hist: History
 
 
 def _linearize(params, problem, x_start, x_goal, z, xp):
+    """Continuity ``c`` (12N,), its Jacobian ``C`` (12N, nz), ok (), next warm starts."""
     U, Xi = _unpack(problem, z)
     X = _node_states(problem, x_start, x_goal, Xi)
     xe, xpe, ok, Jac = jax.vmap(
@@ -537,14 +550,16 @@ def _solve_core(params, problem, opts, xa_goal, init):
     def violation(c, g):
         return jnp.maximum(jnp.max(jnp.abs(c)), jnp.maximum(0.0, jnp.max(g, initial=0.0)))
 
-    def merit_l1(z, c, mu, nu):
-        return cost_terms(z, mu)[0] + nu * jnp.sum(jnp.abs(c))
-
+    # filter line search (Wächter & Biegler 2006, IPOPT's constants): a trial is taken
+    # when the filter admits it and it improves the objective (Armijo, when the step
+    # is a descent direction and the point nearly feasible) or the violation
+    gam_th, gam_f, eta, s_th, s_f, delta = 1e-5, 1e-5, 1e-4, 1.1, 2.3, 1.0
     nan = jnp.full(opts.max_iter, jnp.nan)
+    filt0 = jnp.full((opts.max_iter + 1, 2), jnp.inf)
     st = _State(z0, xp_nodes0[:-1], jnp.zeros(nc), jnp.zeros((nc, nz)), jnp.array(False),
-                jnp.zeros(nz), z0, jnp.array(0.0), jnp.array(jnp.inf), jnp.zeros(nc),
-                jnp.zeros(G.shape[0]), jnp.array(0.0), jnp.array(1.0), jnp.array(0),
-                jnp.array(False), History(nan, nan, nan, nan, nan, nan))
+                jnp.zeros(nz), jnp.array(jnp.inf), jnp.array(jnp.inf), jnp.array(0.0), filt0,
+                jnp.zeros(nc), jnp.zeros(G.shape[0]), jnp.array(1.0), jnp.array(0),
+                jnp.array(0), jnp.array(False), History(nan, nan, nan, nan, nan, nan))
 
     def cond(s):
         return (~s.done) & (s.k < opts.max_iter)
@@ -553,10 +568,24 @@ def _solve_core(params, problem, opts, xa_goal, init):
         first = s.k == 0
         z_try = s.z + s.alpha * s.dz
         c_t, C_t, ok_t, xp_t = _linearize(params, problem, x_start, x_goal, z_try, s.xp)
-        phi_t = merit_l1(z_try, c_t, s.mu, s.nu)
-        # Armijo on the ℓ1 merit (directional derivative bounded by -pred)
-        accept = first | (jnp.isfinite(phi_t) & ok_t
-                          & (phi_t <= s.phi - 1e-4 * s.alpha * s.pred))
+        f_t = cost_terms(z_try, s.mu)[0]
+        th_t = jnp.sum(jnp.abs(c_t))
+        admitted = jnp.all((th_t < (1 - gam_th) * s.filt[:, 0])
+                           | (f_t < s.filt[:, 1] - gam_f * s.filt[:, 0]))
+        switching = (s.gdz < 0) & (s.alpha * (-s.gdz) ** s_f > delta * s.theta ** s_th)
+        armijo = f_t <= s.f + eta * s.alpha * s.gdz
+        better = (th_t <= (1 - gam_th) * s.theta) | (f_t <= s.f - gam_f * s.theta)
+        tiny = s.alpha < 1e-8  # no admissible step along dz: take it (restart the filter)
+        accept = first | (jnp.isfinite(f_t) & jnp.isfinite(th_t) & ok_t
+                          & ((admitted & jnp.where(switching, armijo, better)) | tiny))
+        # a step that is not an objective-descent (f-type) step enters the filter
+        grow = accept & ~first & ~(switching & armijo)
+        filt = jnp.where(tiny, filt0, s.filt)
+        filt = filt.at[s.n_acc + 1].set(jnp.where(
+            grow, jnp.array([(1 - gam_th) * s.theta, s.f - gam_f * s.theta]),
+            filt[s.n_acc + 1]))
+        filt = filt.at[0].set(jnp.where(first, jnp.array([1e4 * jnp.maximum(1.0, th_t),
+                                                          -jnp.inf]), filt[0]))
         sel = lambda a, b: jnp.where(accept, a, b)
         z, c, C, ok, xp = (sel(z_try, s.z), sel(c_t, s.c), sel(C_t, s.C), sel(ok_t, s.ok),
                            sel(xp_t, s.xp))
@@ -568,7 +597,7 @@ def _solve_core(params, problem, opts, xa_goal, init):
         viol = violation(c, g)
         scale = 1.0 + jnp.max(jnp.abs(grad))
         stat = jnp.max(jnp.abs(grad + C.T @ s.lam)) / scale
-        # Gauss–Newton KKT system: [H + δI, Cᵀ; C, 0] [dz; λ] = [-∇; -c]
+        # SQP step from the KKT system: [H + δI, Cᵀ; C, 0] [dz; λ] = [-∇; -c]
         reg = opts.damping0 * h_scale
         K = jnp.block([[hess + reg * jnp.eye(nz), C.T], [C, jnp.zeros((nc, nc))]])
         sol = jnp.linalg.solve(K, -jnp.concatenate([grad, c]))
@@ -576,17 +605,11 @@ def _solve_core(params, problem, opts, xa_goal, init):
         small = jnp.max(jnp.abs(dz_new)) <= opts.tol_step * (1.0 + jnp.max(jnp.abs(z)))
         done = (viol <= opts.tol_violation) & ok & ((stat <= opts.tol_stationarity) | small)
         done = done & ~first
-        nu = jnp.maximum(s.nu, 2.0 * jnp.max(jnp.abs(lam_new)))
-        phi = merit_l1(z, c, mu, nu)
-        # predicted decrease of the ℓ1 merit along dz (positive for a descent step)
-        pred = -(grad @ dz_new) + nu * jnp.sum(jnp.abs(c)) - 0.0 * val
-        pred = jnp.maximum(pred, 0.0)
-        alpha = jnp.where(accept, 1.0, s.alpha * 0.3)
-        dz = jnp.where(accept, dz_new, s.dz)
-        lam = jnp.where(accept, lam_new, s.lam)
-        pred = jnp.where(accept, pred, s.pred)
-        phi = jnp.where(accept, phi, s.phi)
-        nu = jnp.where(accept, nu, s.nu)
+        alpha = jnp.where(accept, 1.0, s.alpha * 0.5)
+        dz = sel(dz_new, s.dz)
+        lam = sel(lam_new, s.lam)
+        f, theta, gdz = sel(val, s.f), sel(jnp.sum(jnp.abs(c)), s.theta), sel(grad @ dz_new,
+                                                                                 s.gdz)
         i = s.k
         h = s.hist
         if opts.progress:
@@ -596,16 +619,16 @@ def _solve_core(params, problem, opts, xa_goal, init):
                 st=step, a=s.alpha)
         hist = History(h.cost.at[i].set(z[:nU] @ Hm @ z[:nU]), h.violation.at[i].set(viol),
                        h.grad_norm.at[i].set(stat), h.step.at[i].set(step),
-                       h.alpha.at[i].set(s.alpha), h.merit.at[i].set(phi))
-        return _State(z, xp, c, C, ok, dz, z, pred, phi, lam, mu, nu, alpha, s.k + 1, done,
-                      hist)
+                       h.alpha.at[i].set(s.alpha), h.merit.at[i].set(f))
+        return _State(z, xp, c, C, ok, dz, f, theta, gdz, filt, lam, mu, alpha,
+                      s.k + 1, s.n_acc + (accept & ~first), done, hist)
 
     s = jax.lax.while_loop(cond, body, st)
     U, Xi = _unpack(problem, s.z)
     viol = violation(s.c, G @ s.z - hv)
     return TrajOptResult(
         U, _node_states(problem, x_start, x_goal, Xi), effort_cost(problem, U), viol,
-        s.c.reshape(n, 12), s.k, s.done, s.ok, s.lam.reshape(n, 12), s.hist)
+        s.c.reshape(n, 12), s.n_acc, s.k, s.done, s.ok, s.lam.reshape(n, 12), s.hist)
 
 
 _solve_jit = jax.jit(_solve_core, static_argnums=(1, 2))

@@ -164,6 +164,17 @@ def test_same_optimum_as_ipopt(jax_solution, params, goal, init):
     assert np.abs(np.asarray(jax_solution.efforts) - ip.efforts).max() <= 1e-2 * peak
 
 
+def test_inverse_dynamics_start_reaches_the_same_optimum(params, goal, jax_solution):
+    """From the quintic's inverse-dynamics efforts (a start whose first step leaves the
+    constraints nearly satisfied, where the earlier ℓ1-merit line search crawled) the
+    filter line search ends at the zero-efforts start's minimiser."""
+    init_id = _initial_guess_jit(params, SMALL, goal)
+    r = solve(params, SMALL, OPTS, xa_goal=goal, init=init_id)
+    assert float(r.violation) <= FEASIBLE and bool(r.kinematics_ok)
+    rel = abs(float(r.cost) - float(jax_solution.cost)) / float(jax_solution.cost)
+    assert rel < SAME_OPTIMUM, (float(r.cost), float(jax_solution.cost))
+
+
 def test_batch_equals_one_at_a_time(params, jax_solution, goal, init):
     """A vmapped solve over goals gives each goal's unbatched answer."""
     other = dataclass_goal(params, (0.0, 0.01, 0.0), (0.0, -0.04, 0.0))

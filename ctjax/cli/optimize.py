@@ -67,6 +67,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help=f"b_i of the home start pose, m (default {d.b_start})")
     p.add_argument("--method", choices=("jax", "ipopt"), default="jax",
                    help="ctjax's own solver (default) or CasADi + IPOPT")
+    p.add_argument("--ipopt-hessian", choices=("exact", "limited-memory"), default="exact",
+                   help="with --method ipopt: CasADi's exact second derivatives (default) "
+                   "or IPOPT's L-BFGS approximation (much cheaper iterations on the full "
+                   "problem)")
     p.add_argument("--max-iter", type=int, default=None, help="iteration limit")
     p.add_argument("--quiet", action="store_true", help="no per-iteration progress")
     add_params_option(p)
@@ -88,7 +92,7 @@ def _solve_jax(params, problem, xa_goal, args):
     solve_s = time.perf_counter() - t0
     it = int(res.iterations)
     h = res.history
-    hist = {k: np.asarray(getattr(h, k))[:it] for k in h._fields}
+    hist = {k: np.asarray(getattr(h, k))[:int(res.evaluations)] for k in h._fields}
     return dict(efforts=np.asarray(res.efforts), nodes=np.asarray(res.nodes),
                 cost=float(res.cost), violation=float(res.violation), iterations=it,
                 compile_s=compile_s, solve_s=solve_s, converged=bool(res.converged),
@@ -99,7 +103,8 @@ def _solve_ipopt(params, problem, xa_goal, args):
     from ctjax.ipopt_baseline import IpoptBaseline
 
     kw = {} if args.max_iter is None else {"max_iter": args.max_iter}
-    base = IpoptBaseline(params, problem, print_level=0 if args.quiet else 5, **kw)
+    base = IpoptBaseline(params, problem, print_level=0 if args.quiet else 5,
+                         hessian=args.ipopt_hessian, **kw)
     r = base.solve(np.asarray(xa_goal))
     hist = {k: np.asarray(v) for k, v in r.history.items()}
     return dict(efforts=r.efforts, nodes=r.nodes, cost=r.cost, violation=r.violation,
