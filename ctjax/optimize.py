@@ -520,9 +520,10 @@ def merit(params, problem, x_start, x_goal, z, xp, lam, mu, rho):
 def _solve_core(params, problem, opts, xa_goal, init):
     """One goal; ``init = (efforts (N+1, 6), nodes (N+1, 12), xp_nodes (N+1, 18))``.
 
-    Each iteration linearises the segments once (at the trial point), accepts or
-    rejects it on the ℓ1 merit, and from the accepted point solves the Gauss–Newton
-    KKT system for the next step and the continuity multipliers."""
+    Each pass rolls the segments out at the trial point, accepts or rejects it by the
+    filter, linearises them there if accepted (under ``vmap`` both branches run), and
+    from the accepted point solves the Gauss–Newton KKT system for the next step and
+    the continuity multipliers."""
     ix = _index(problem)
     n = problem.n_intervals
     nU, nz, nc = ix.nu, ix.nz, 12 * n
@@ -567,7 +568,12 @@ def _solve_core(params, problem, opts, xa_goal, init):
     def body(s):
         first = s.k == 0
         z_try = s.z + s.alpha * s.dz
-        c_t, C_t, ok_t, xp_t = _linearize(params, problem, x_start, x_goal, z_try, s.xp)
+        # the trial's residuals alone (one rollout); its Jacobian (24 tangents through the
+        # rollout, the iteration's main cost) only once the trial is accepted
+        U_t, Xi_t = _unpack(problem, z_try)
+        c_t, xpe_t, ok_t = continuity(params, problem, x_start, x_goal, U_t, Xi_t, s.xp)
+        c_t = c_t.reshape(-1)
+        xp_t = jnp.concatenate([s.xp[:1], xpe_t[:-1]], axis=0)
         f_t = cost_terms(z_try, s.mu)[0]
         th_t = jnp.sum(jnp.abs(c_t))
         admitted = jnp.all((th_t < (1 - gam_th) * s.filt[:, 0])
@@ -587,8 +593,10 @@ def _solve_core(params, problem, opts, xa_goal, init):
         filt = filt.at[0].set(jnp.where(first, jnp.array([1e4 * jnp.maximum(1.0, th_t),
                                                           -jnp.inf]), filt[0]))
         sel = lambda a, b: jnp.where(accept, a, b)
-        z, c, C, ok, xp = (sel(z_try, s.z), sel(c_t, s.c), sel(C_t, s.C), sel(ok_t, s.ok),
-                           sel(xp_t, s.xp))
+        z, c, ok, xp = sel(z_try, s.z), sel(c_t, s.c), sel(ok_t, s.ok), sel(xp_t, s.xp)
+        C = jax.lax.cond(
+            accept, lambda: _linearize(params, problem, x_start, x_goal, z_try, s.xp)[1],
+            lambda: s.C)
         step = jnp.where(first, 0.0, jnp.max(jnp.abs(s.alpha * s.dz))) * accept
         # limit multipliers: first-order update at accepted points
         _, _, _, g = cost_terms(z, s.mu)
