@@ -62,7 +62,9 @@ def main(argv: list[str] | None = None) -> dict:
     r = jax.block_until_ready(comp(params, xa, init))
     solve_s = time.perf_counter() - t0
     it = int(r.iterations)
-    hist = {"ctjax": {k: np.asarray(getattr(r.history, k))[:it] for k in ("cost", "violation")}}
+    n_trials = int(r.evaluations)  # history rows: one per trial point
+    hist = {"ctjax": {k: np.asarray(getattr(r.history, k))[:n_trials]
+                      for k in ("cost", "violation")}}
     out = {"ctjax": {"cost": float(r.cost), "max_violation": float(r.violation),
                      "iterations": it, "compile_s": compile_s, "solve_s": solve_s,
                      "converged": bool(r.converged)}}
