@@ -71,7 +71,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="with --method ipopt: CasADi's exact second derivatives (default) "
                    "or IPOPT's L-BFGS approximation (much cheaper iterations on the full "
                    "problem)")
-    p.add_argument("--max-iter", type=int, default=None, help="iteration limit")
+    p.add_argument("--max-iter", type=int, default=None,
+                   help="iteration limit (ctjax: trial points, accepted or not, default "
+                   "60; IPOPT: iterations, default 500)")
     p.add_argument("--quiet", action="store_true", help="no per-iteration progress")
     add_params_option(p)
     p.add_argument("--output", required=True, type=Path, metavar="DIR",
