@@ -21,6 +21,7 @@ FD_AGREE = 1e-9  # the fast path against the reference, m/s² and rad/s² of ord
 
 
 @pytest.mark.skipif(os.environ.get("CTJAX_BENCH_SMOKE") == "0", reason="CTJAX_BENCH_SMOKE=0")
+@pytest.mark.timeout(900)  # the subprocess's own limit governs: ~3 min idle, >6 min under load
 def test_benchmark_smoke(tmp_path):
     out = tmp_path / "bench.json"
     env = dict(os.environ, PYTHONPATH=str(ROOT))
