@@ -478,7 +478,6 @@ class _State(NamedTuple):
     ok: jax.Array
     dz: jax.Array          # SQP step from z
     f: jax.Array           # objective (effort + limit terms) at z
-    theta: jax.Array       # |c|₁ at z
     gdz: jax.Array         # ∇f · dz
     filt: jax.Array        # (max_iter + 1, 2) filter entries (θ, f); +inf = empty
     lam: jax.Array         # continuity multipliers (12N,)
@@ -498,10 +497,14 @@ def _linearize(params, problem, x_start, x_goal, z, xp):
         lambda x, p, a, b: _segment_jacobian(params, problem, x, p, a, b))(
         X[:-1], xp, U[:-1], U[1:])
     c = (xe - X[1:]).reshape(-1)
-    # next warm starts: the passive solution reached at each segment's end is the
-    # guess for the following segment's start (it does not change the answer)
-    xp_next = jnp.concatenate([xp[:1], xpe[:-1]], axis=0)
-    return c, _assemble_C(problem, Jac), ok.all(), xp_next
+    return c, _assemble_C(problem, Jac), ok.all(), _next_warm_starts(xp, xpe)
+
+
+def _next_warm_starts(xp, xpe):
+    """Passive warm starts (N, 18) for the segment starts: the solution reached at each
+    segment's end ``xpe`` is the guess for the following one's start (it does not change
+    the answer); the first segment keeps its own."""
+    return jnp.concatenate([xp[:1], xpe[:-1]], axis=0)
 
 
 def merit(params, problem, x_start, x_goal, z, xp, lam, mu, rho):
@@ -558,7 +561,7 @@ def _solve_core(params, problem, opts, xa_goal, init):
     nan = jnp.full(opts.max_iter, jnp.nan)
     filt0 = jnp.full((opts.max_iter + 1, 2), jnp.inf)
     st = _State(z0, xp_nodes0[:-1], jnp.zeros(nc), jnp.zeros((nc, nz)), jnp.array(False),
-                jnp.zeros(nz), jnp.array(jnp.inf), jnp.array(jnp.inf), jnp.array(0.0), filt0,
+                jnp.zeros(nz), jnp.array(jnp.inf), jnp.array(0.0), filt0,
                 jnp.zeros(nc), jnp.zeros(G.shape[0]), jnp.array(1.0), jnp.array(0),
                 jnp.array(0), jnp.array(False), History(nan, nan, nan, nan, nan, nan))
 
@@ -573,14 +576,15 @@ def _solve_core(params, problem, opts, xa_goal, init):
         U_t, Xi_t = _unpack(problem, z_try)
         c_t, xpe_t, ok_t = continuity(params, problem, x_start, x_goal, U_t, Xi_t, s.xp)
         c_t = c_t.reshape(-1)
-        xp_t = jnp.concatenate([s.xp[:1], xpe_t[:-1]], axis=0)
+        xp_t = _next_warm_starts(s.xp, xpe_t)
+        theta = jnp.sum(jnp.abs(s.c))  # |c|₁ at the accepted point
         f_t = cost_terms(z_try, s.mu)[0]
         th_t = jnp.sum(jnp.abs(c_t))
         admitted = jnp.all((th_t < (1 - gam_th) * s.filt[:, 0])
                            | (f_t < s.filt[:, 1] - gam_f * s.filt[:, 0]))
-        switching = (s.gdz < 0) & (s.alpha * (-s.gdz) ** s_f > delta * s.theta ** s_th)
+        switching = (s.gdz < 0) & (s.alpha * (-s.gdz) ** s_f > delta * theta ** s_th)
         armijo = f_t <= s.f + eta * s.alpha * s.gdz
-        better = (th_t <= (1 - gam_th) * s.theta) | (f_t <= s.f - gam_f * s.theta)
+        better = (th_t <= (1 - gam_th) * theta) | (f_t <= s.f - gam_f * theta)
         tiny = s.alpha < 1e-8  # no admissible step along dz: take it (restart the filter)
         accept = first | (jnp.isfinite(f_t) & jnp.isfinite(th_t) & ok_t
                           & ((admitted & jnp.where(switching, armijo, better)) | tiny))
@@ -588,7 +592,7 @@ def _solve_core(params, problem, opts, xa_goal, init):
         grow = accept & ~first & ~(switching & armijo)
         filt = jnp.where(tiny, filt0, s.filt)
         filt = filt.at[s.n_acc + 1].set(jnp.where(
-            grow, jnp.array([(1 - gam_th) * s.theta, s.f - gam_f * s.theta]),
+            grow, jnp.array([(1 - gam_th) * theta, s.f - gam_f * theta]),
             filt[s.n_acc + 1]))
         filt = filt.at[0].set(jnp.where(first, jnp.array([1e4 * jnp.maximum(1.0, th_t),
                                                           -jnp.inf]), filt[0]))
@@ -616,8 +620,7 @@ def _solve_core(params, problem, opts, xa_goal, init):
         alpha = jnp.where(accept, 1.0, s.alpha * 0.5)
         dz = sel(dz_new, s.dz)
         lam = sel(lam_new, s.lam)
-        f, theta, gdz = sel(val, s.f), sel(jnp.sum(jnp.abs(c)), s.theta), sel(grad @ dz_new,
-                                                                                 s.gdz)
+        f, gdz = sel(val, s.f), sel(grad @ dz_new, s.gdz)
         i = s.k
         h = s.hist
         if opts.progress:
@@ -628,7 +631,7 @@ def _solve_core(params, problem, opts, xa_goal, init):
         hist = History(h.cost.at[i].set(z[:nU] @ Hm @ z[:nU]), h.violation.at[i].set(viol),
                        h.grad_norm.at[i].set(stat), h.step.at[i].set(step),
                        h.alpha.at[i].set(s.alpha), h.merit.at[i].set(f))
-        return _State(z, xp, c, C, ok, dz, f, theta, gdz, filt, lam, mu, alpha,
+        return _State(z, xp, c, C, ok, dz, f, gdz, filt, lam, mu, alpha,
                       s.k + 1, s.n_acc + (accept & ~first), done, hist)
 
     s = jax.lax.while_loop(cond, body, st)
