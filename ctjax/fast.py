@@ -474,23 +474,37 @@ class _State(NamedTuple):
     fac: _Factors
 
 
+@jax.custom_batching.custom_vmap
+def _all_finite(a):
+    return jnp.all(jnp.isfinite(a))
+
+
+@_all_finite.def_vmap
+def _all_finite_vmap(axis_size, in_batched, a):
+    # over the whole batch: the predicate stays unbatched, so the barrier's cond stays a
+    # cond under a user's vmap (a batched predicate would turn it into a select)
+    return jnp.all(jnp.isfinite(a)), False
+
+
 def _barrier(x):
-    """Materialise ``x`` (a fusion boundary).
+    """Materialise ``x`` (a fusion boundary); values and derivatives are ``x``'s.
 
     XLA:CPU fuses cheap element-wise producers into every consumer and recomputes them
     there: the profile showed the whole passive-rate solve recomputed for each of the
     36 entries of ``M̃``, and compile times near a minute.  ``optimization_barrier`` is
-    lowered to control dependencies on CPU and does not stop that; the two identical
-    branches of a ``lax.cond`` on a runtime predicate do (its outputs are buffers).
-    The predicate is "the first element is finite"; the other branch returns NaN,
-    which is what a non-finite input gives anyway.  Under a user's ``vmap`` the
-    predicate is batched and the ``cond`` becomes a select; values and derivatives are
-    unchanged either way.
+    lowered to control dependencies on CPU and does not stop that; the two branches of
+    a ``lax.cond`` on a runtime predicate do (its outputs are buffers).  The predicate
+    is "every element of the first leaf is finite", over the whole batch, also under
+    ``vmap`` (a custom batching rule; a batched predicate would make the ``cond`` a
+    select, which fuses again — the vmapped trajectory optimiser then did not compile
+    in 6 min).  The other branch keeps the finite elements and turns the rest into
+    NaN, so one failed row does not spoil the others in a batch.
     """
     leaves = jax.tree.leaves(x)
-    pred = jnp.all(jnp.isfinite(leaves[0]))
-    return jax.lax.cond(pred, lambda y: y,
-                        lambda y: jax.tree.map(lambda a: jnp.full_like(a, jnp.nan), y), x)
+    pred = _all_finite(lax.stop_gradient(leaves[0]))
+    return jax.lax.cond(pred, lambda y: y, lambda y: jax.tree.map(
+        lambda a: jnp.where(jnp.isfinite(a), a, jnp.nan) if jnp.issubdtype(a.dtype, jnp.floating)
+        else a, y), x)
 
 
 def _state(params: Params, q: jax.Array) -> _State:
@@ -697,8 +711,12 @@ def _newton(step, residual_of, z0):
     """Newton with the reference's stopping rule (``ctjax.kinematics._newton``)."""
 
     def cond(state):
+        # per column (the batch is last): iterate while a finite column is unconverged,
+        # so a failed (non-finite) row does not stop the others
         _, r, k = state
-        return (k < _MAX_ITER) & (jnp.max(jnp.abs(r)) > NEWTON_TOL) & jnp.all(jnp.isfinite(r))
+        r = r.reshape(-1, r.shape[-1])
+        active = (jnp.max(jnp.abs(r), axis=0) > NEWTON_TOL) & jnp.all(jnp.isfinite(r), axis=0)
+        return (k < _MAX_ITER) & jnp.any(active)
 
     def body(state):
         z, _, k = state

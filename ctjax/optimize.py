@@ -10,7 +10,9 @@ platform pose ``Q`` shifted by ``goal_shift`` (m) from home with Euler angles
 with the efforts ``u = [T1, T2, T3, F1, F2, F3]`` piecewise linear on ``n_intervals``
 equal intervals (``u`` at the ``n_intervals + 1`` nodes are the controls), the limits
 ``b_min ≤ b_i ≤ b_max`` and ``|beta_i| ≤ beta_max`` at every node, and the dynamics the
-reduced model (Eq. 36) integrated by RK4 (:func:`ctjax.simulation.rk4_step`, step ``dt``).
+reduced model (Eq. 36) integrated by RK4 with the loop-closure projection (step ``dt``;
+:func:`ctjax.fast.rk4_step_batch` by default, :func:`ctjax.simulation.rk4_step` with
+``SolverOptions(dynamics="reference")``).
 The piecewise-linear square is integrated exactly: ``h/3 (a² + ab + b²)`` per interval.
 
 **Transcription: direct multiple shooting.**  One shooting segment per control
@@ -65,6 +67,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from ctjax import fast
 from ctjax._config import ensure_x64
 from ctjax.geometry import home_configuration
 from ctjax.inverse_dynamics import inverse_dynamics
@@ -81,6 +84,7 @@ __all__ = [
 ]
 
 EFFORT_WEIGHTS = (1.0, 1.0, 1.0, 0.01, 0.01, 0.01)  # T1..3 (N m)^2, F1..3 N^2
+DYNAMICS = ("fast", "reference")  # SolverOptions.dynamics
 
 
 class TrajOptError(ValueError):
@@ -156,16 +160,25 @@ class SolverOptions:
     (relative to ``1 + |z|``); ``max_iter``: trial points (linearisations, the history
     length); ``rho0``: penalty of the limit rows relative to the cost Hessian's scale;
     ``damping0``: regularisation of the KKT matrix's primal block (relative);
-    ``progress``: print one line per trial.
+    ``progress``: print one line per trial; ``dynamics``: ``"fast"`` (:mod:`ctjax.fast`,
+    the default) or ``"reference"`` (:mod:`ctjax.simulation`, the paper's formulation)
+    for the rollouts and their Jacobians — the same RK4 model to round-off
+    (``tests/test_fast.py``); the fast one linearises the full benchmark problem about 15×
+    sooner.
     """
 
-    max_iter: int = 60
+    max_iter: int = 150
     tol_violation: float = 1e-9
     tol_stationarity: float = 1e-8
     tol_step: float = 1e-9
     rho0: float = 1e6
     damping0: float = 1e-10
     progress: bool = False  # print one line per iteration (jax.debug.print)
+    dynamics: str = "fast"
+
+    def __post_init__(self):
+        if self.dynamics not in DYNAMICS:
+            raise ValueError(f"SolverOptions.dynamics must be one of {DYNAMICS}, got {self.dynamics!r}")
 
 
 class History(NamedTuple):
@@ -308,16 +321,74 @@ def _node_states(problem, x_start, x_goal, X_inner):
     return jnp.concatenate([x_start[None], X_inner, x_goal[None]], axis=0)
 
 
-def continuity(params, problem, x_start, x_goal, efforts, X_inner, XP):
+def _segments(params, problem, X0, XP0, Ua, Ub, dynamics):
+    """Φ for all segments at once: ``X0`` (N, 12), ``XP0`` (N, 18), ``Ua, Ub`` (N, 6) the
+    efforts at each segment's ends.  Returns ``(x_end (N, 12), xp_end (N, 18), ok (N,))``.
+
+    ``"fast"``: one ``scan`` over the RK4 steps of :func:`ctjax.fast.rk4_step_batch`, the
+    segments as its batch; ``"reference"``: ``vmap`` of :func:`segment_rollout`.
+    """
+    if dynamics == "reference":
+        return jax.vmap(lambda x, xp, a, b: segment_rollout(params, problem, x, xp, a, b))(
+            X0, XP0, Ua, Ub)
+    m, dt = problem.steps_per_interval, problem.dt
+
+    def step(carry, j):
+        x, xp, ok = carry
+        a, b = j / m, (j + 1) / m
+        x, xp, ok1 = fast.rk4_step_batch(params, x, xp, Ua + a * (Ub - Ua), Ua + b * (Ub - Ua), dt)
+        return (x, xp, ok & ok1), None
+
+    return jax.lax.scan(step, (X0, XP0, jnp.ones(X0.shape[0], bool)), jnp.arange(m))[0]
+
+
+def _segments_jacobian(params, problem, X0, XP0, Ua, Ub, dynamics):
+    """:func:`_segments` and ``∂Φ/∂(x_k, u_k, u_{k+1})`` (N, 12, 24) by forward mode.
+
+    ``"fast"`` carries the 24 tangents through the ``scan`` explicitly (each step's JVP
+    ``vmap``-ed over them, the primal computed once): ``jax.jacfwd`` of the batched fast
+    rollout compiled for over 10 min (14 GB, stopped), this in about a minute.
+    """
+    if dynamics == "reference":
+        xe, xpe, ok, Jac = jax.vmap(
+            lambda x, p, a, b: _segment_jacobian(params, problem, x, p, a, b))(X0, XP0, Ua, Ub)
+        return xe, xpe, ok, Jac
+    m, dt = problem.steps_per_interval, problem.dt
+    n = X0.shape[0]
+    eye = jnp.eye(24)  # tangent k seeds input k of (x_k (12), u_k (6), u_{k+1} (6))
+    seed = lambda lo, hi: jnp.broadcast_to(eye[:, None, lo:hi], (24, n, hi - lo))
+    Sa, Sb = seed(12, 18), seed(18, 24)
+
+    def step(carry, j):
+        x, xp, S, ok = carry
+        a, b = j / m, (j + 1) / m
+        u0, u1 = Ua + a * (Ub - Ua), Ua + b * (Ub - Ua)
+
+        def f(x_, u0_, u1_):
+            xn, xpn, okn = fast.rk4_step_batch(params, x_, xp, u0_, u1_, dt)
+            return xn, (xpn, okn)
+
+        def tangent(s, d0, d1):
+            return jax.jvp(f, (x, u0, u1), (s, d0, d1), has_aux=True)
+
+        xn, Sn, (xpn, okn) = jax.vmap(tangent, out_axes=(None, 0, None))(
+            S, Sa + a * (Sb - Sa), Sa + b * (Sb - Sa))
+        return (xn, xpn, Sn, ok & okn), None
+
+    x, xp, S, ok = jax.lax.scan(step, (X0, XP0, seed(0, 12), jnp.ones(n, bool)),
+                                jnp.arange(m))[0]
+    return x, xp, ok, jnp.transpose(S, (1, 2, 0))
+
+
+def continuity(params, problem, x_start, x_goal, efforts, X_inner, XP, dynamics="fast"):
     """Continuity residuals ``c`` (N, 12), the segments' end passives (N, 18) and ok ()."""
     X = _node_states(problem, x_start, x_goal, X_inner)
-    xe, xpe, ok = jax.vmap(lambda x, xp, a, b: segment_rollout(params, problem, x, xp, a, b))(
-        X[:-1], XP, efforts[:-1], efforts[1:])
+    xe, xpe, ok = _segments(params, problem, X[:-1], XP, efforts[:-1], efforts[1:], dynamics)
     return xe - X[1:], xpe, jnp.all(ok)
 
 
 def _segment_jacobian(params, problem, x, xp, a, b):
-    """Φ and ``∂Φ/∂(x, u_k, u_{k+1})`` (12, 24) by forward-mode autodiff."""
+    """Φ and ``∂Φ/∂(x, u_k, u_{k+1})`` (12, 24) by forward-mode autodiff (reference)."""
     def f(v):
         xe, xpe, ok = segment_rollout(params, problem, v[:12], xp, v[12:18], v[18:])
         return xe, (xe, xpe, ok)
@@ -483,19 +554,17 @@ class _State(NamedTuple):
     lam: jax.Array         # continuity multipliers (12N,)
     mu: jax.Array          # limit multipliers
     alpha: jax.Array       # step length of the pending trial
-    k: jax.Array           # trials (= linearisations) so far
+    k: jax.Array           # trials so far
     n_acc: jax.Array       # accepted steps so far
     done: jax.Array
     hist: History
 
 
-def _linearize(params, problem, x_start, x_goal, z, xp):
+def _linearize(params, problem, x_start, x_goal, z, xp, dynamics="fast"):
     """Continuity ``c`` (12N,), its Jacobian ``C`` (12N, nz), ok (), next warm starts."""
     U, Xi = _unpack(problem, z)
     X = _node_states(problem, x_start, x_goal, Xi)
-    xe, xpe, ok, Jac = jax.vmap(
-        lambda x, p, a, b: _segment_jacobian(params, problem, x, p, a, b))(
-        X[:-1], xp, U[:-1], U[1:])
+    xe, xpe, ok, Jac = _segments_jacobian(params, problem, X[:-1], xp, U[:-1], U[1:], dynamics)
     c = (xe - X[1:]).reshape(-1)
     return c, _assemble_C(problem, Jac), ok.all(), _next_warm_starts(xp, xpe)
 
@@ -507,11 +576,11 @@ def _next_warm_starts(xp, xpe):
     return jnp.concatenate([xp[:1], xpe[:-1]], axis=0)
 
 
-def merit(params, problem, x_start, x_goal, z, xp, lam, mu, rho):
+def merit(params, problem, x_start, x_goal, z, xp, lam, mu, rho, dynamics="fast"):
     """The augmented-Lagrangian merit ``φ`` () at ``z`` (reverse-mode differentiable)."""
     Hm = jnp.asarray(effort_hessian(problem))
     U, Xi = _unpack(problem, z)
-    c, _, _ = continuity(params, problem, x_start, x_goal, U, Xi, xp)
+    c, _, _ = continuity(params, problem, x_start, x_goal, U, Xi, xp, dynamics)
     c = c.reshape(-1)
     G, hv = _limits_matrix(params, problem)
     g = G @ z - hv
@@ -574,7 +643,8 @@ def _solve_core(params, problem, opts, xa_goal, init):
         # the trial's residuals alone (one rollout); its Jacobian (24 tangents through the
         # rollout, the iteration's main cost) only once the trial is accepted
         U_t, Xi_t = _unpack(problem, z_try)
-        c_t, xpe_t, ok_t = continuity(params, problem, x_start, x_goal, U_t, Xi_t, s.xp)
+        c_t, xpe_t, ok_t = continuity(params, problem, x_start, x_goal, U_t, Xi_t, s.xp,
+                                      opts.dynamics)
         c_t = c_t.reshape(-1)
         xp_t = _next_warm_starts(s.xp, xpe_t)
         theta = jnp.sum(jnp.abs(s.c))  # |c|₁ at the accepted point
@@ -598,37 +668,42 @@ def _solve_core(params, problem, opts, xa_goal, init):
                                                           -jnp.inf]), filt[0]))
         sel = lambda a, b: jnp.where(accept, a, b)
         z, c, ok, xp = sel(z_try, s.z), sel(c_t, s.c), sel(ok_t, s.ok), sel(xp_t, s.xp)
-        C = jax.lax.cond(
-            accept, lambda: _linearize(params, problem, x_start, x_goal, z_try, s.xp)[1],
-            lambda: s.C)
-        step = jnp.where(first, 0.0, jnp.max(jnp.abs(s.alpha * s.dz))) * accept
-        # limit multipliers: first-order update at accepted points
-        _, _, _, g = cost_terms(z, s.mu)
-        mu = jnp.where(accept & ~first, jnp.maximum(0.0, s.mu + rho * g), s.mu)
-        val, grad, hess, g = cost_terms(z, mu)
-        viol = violation(c, g)
-        scale = 1.0 + jnp.max(jnp.abs(grad))
-        stat = jnp.max(jnp.abs(grad + C.T @ s.lam)) / scale
-        # SQP step from the KKT system: [H + δI, Cᵀ; C, 0] [dz; λ] = [-∇; -c]
-        reg = opts.damping0 * h_scale
-        K = jnp.block([[hess + reg * jnp.eye(nz), C.T], [C, jnp.zeros((nc, nc))]])
-        sol = jnp.linalg.solve(K, -jnp.concatenate([grad, c]))
-        dz_new, lam_new = sol[:nz], sol[nz:]
-        small = jnp.max(jnp.abs(dz_new)) <= opts.tol_step * (1.0 + jnp.max(jnp.abs(z)))
+        step = jnp.where(first, 0.0, jnp.max(jnp.abs(z_try - s.z))) * accept
+
+        def at_accepted():
+            """Linearise at the new point, update μ, solve the KKT system for the next step."""
+            C = _linearize(params, problem, x_start, x_goal, z_try, s.xp, opts.dynamics)[1]
+            _, _, _, g = cost_terms(z_try, s.mu)
+            mu = jnp.where(first, s.mu, jnp.maximum(0.0, s.mu + rho * g))
+            val, grad, hess, g = cost_terms(z_try, mu)
+            # SQP step from the KKT system: [H + δI, Cᵀ; C, 0] [dz; λ] = [-∇; -c]
+            reg = opts.damping0 * h_scale
+            K = jnp.block([[hess + reg * jnp.eye(nz), C.T], [C, jnp.zeros((nc, nc))]])
+            sol = jnp.linalg.solve(K, -jnp.concatenate([grad, c_t]))
+            dz_new = sol[:nz]
+            stat = jnp.max(jnp.abs(grad + C.T @ s.lam)) / (1.0 + jnp.max(jnp.abs(grad)))
+            small = jnp.max(jnp.abs(dz_new)) <= opts.tol_step * (1.0 + jnp.max(jnp.abs(z_try)))
+            return C, mu, dz_new, sol[nz:], val, grad @ dz_new, violation(c_t, g), stat, small
+
+        def at_rejected():  # the accepted point's numbers again
+            _, grad, _, g = cost_terms(s.z, s.mu)
+            stat = jnp.max(jnp.abs(grad + s.C.T @ s.lam)) / (1.0 + jnp.max(jnp.abs(grad)))
+            return (s.C, s.mu, s.dz, s.lam, s.f, s.gdz, violation(s.c, g), stat,
+                    jnp.array(False))
+
+        C, mu, dz, lam, f, gdz, viol, stat, small = jax.lax.cond(
+            accept, at_accepted, at_rejected)
         done = (viol <= opts.tol_violation) & ok & ((stat <= opts.tol_stationarity) | small)
-        done = done & ~first
+        done = done & ~first & accept
         alpha = jnp.where(accept, 1.0, s.alpha * 0.5)
-        dz = sel(dz_new, s.dz)
-        lam = sel(lam_new, s.lam)
-        f, gdz = sel(val, s.f), sel(grad @ dz_new, s.gdz)
         i = s.k
         h = s.hist
+        cost = z[:nU] @ Hm @ z[:nU]
         if opts.progress:
             jax.debug.print(
-                "iter {i:3d}  cost {c:.10e}  violation {v:.2e}  |grad L| {g:.2e}  "
-                "step {st:.2e}  alpha {a:.1e}", i=i, c=z[:nU] @ Hm @ z[:nU], v=viol, g=stat,
-                st=step, a=s.alpha)
-        hist = History(h.cost.at[i].set(z[:nU] @ Hm @ z[:nU]), h.violation.at[i].set(viol),
+                "trial {i:3d}  cost {c:.10e}  violation {v:.2e}  |grad L| {g:.2e}  "
+                "step {st:.2e}  alpha {a:.1e}", i=i, c=cost, v=viol, g=stat, st=step, a=s.alpha)
+        hist = History(h.cost.at[i].set(cost), h.violation.at[i].set(viol),
                        h.grad_norm.at[i].set(stat), h.step.at[i].set(step),
                        h.alpha.at[i].set(s.alpha), h.merit.at[i].set(f))
         return _State(z, xp, c, C, ok, dz, f, gdz, filt, lam, mu, alpha,

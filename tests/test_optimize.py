@@ -34,7 +34,7 @@ from ctjax.optimize import (
 
 SMALL = TrajOptProblem(T=0.15, n_intervals=3, dt=0.05, goal_shift=(0.01, 0.005, -0.005),
                        goal_angles=(0.0, 0.05, 0.0))
-OPTS = SolverOptions(max_iter=60)
+OPTS = SolverOptions(max_iter=100)  # the zero start takes ≈ 56 trial points, the ID start ≈ 57
 
 ROUND_OFF = 1e-9        # relative: two float64 formulations of the same dynamics
 SAME_OPTIMUM = 1e-3     # relative cost difference the issue asks for (both feasible)

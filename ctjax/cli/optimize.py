@@ -73,7 +73,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    "problem)")
     p.add_argument("--max-iter", type=int, default=None,
                    help="iteration limit (ctjax: trial points, accepted or not, default "
-                   "60; IPOPT: iterations, default 500)")
+                   "150; IPOPT: iterations, default 500)")
+    p.add_argument("--dynamics", choices=("fast", "reference"), default="fast",
+                   help="with --method jax: the rollouts' dynamics, ctjax.fast (default) or "
+                   "the paper's reference formulation (same model to round-off, ~15x slower "
+                   "Jacobians)")
     p.add_argument("--quiet", action="store_true", help="no per-iteration progress")
     add_params_option(p)
     p.add_argument("--output", required=True, type=Path, metavar="DIR",
@@ -83,7 +87,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 def _solve_jax(params, problem, xa_goal, args):
     from ctjax.optimize import _initial_guess_jit, _solve_jit
 
-    opts = SolverOptions(progress=not args.quiet,
+    opts = SolverOptions(progress=not args.quiet, dynamics=args.dynamics,
                          **({} if args.max_iter is None else {"max_iter": args.max_iter}))
     t0 = time.perf_counter()
     init = _initial_guess_jit(params, problem, xa_goal)
@@ -158,7 +162,8 @@ def run(args: argparse.Namespace) -> int:
     check = verify(params, problem, U, np.asarray(xa_goal), pose)
     feasible = r["violation"] <= 1e-6 and not limit_msg
     summary = {
-        "method": args.method, "cost": r["cost"], "max_violation": r["violation"],
+        "method": args.method, "dynamics": args.dynamics if args.method == "jax" else "casadi",
+        "cost": r["cost"], "max_violation": r["violation"],
         "iterations": r["iterations"], "compile_s": r["compile_s"], "solve_s": r["solve_s"],
         "converged": bool(r["converged"]), "feasible": bool(feasible),
         "goal_pose_Q": np.asarray(pose).tolist(), "goal_actuators": np.asarray(xa_goal).tolist(),
