@@ -206,3 +206,20 @@ def test_state_derivative_and_rk4(params, states):
         e = jnp.zeros(12).at[k].set(h)
         fd = (loss(x + e) - loss(x - e)) / (2 * h)
         assert abs(float(g[k]) - float(fd)) <= 1e-5 * max(1.0, abs(float(fd))), (k, g[k], fd)
+
+
+def test_failed_row_does_not_spoil_the_batch(params, states):
+    """A non-finite row in a batched RK4 step: the other rows get their unbatched results
+    (the fusion barriers and the Newton loops act per column) and are reported ok."""
+    x = jnp.concatenate([states["xa"][:3], states["xad"][:3]], axis=1)
+    x = x.at[1, 0].set(jnp.nan)
+    guess, u = states["guess"][:3], states["eff"][:3]
+    xn, xpn, ok = jax.jit(fast.rk4_step_batch)(params, x, guess, u, u, 2e-3)
+    assert ok.tolist() == [True, False, True]
+    assert not bool(jnp.any(jnp.isfinite(xn[1])))
+    step = jax.jit(fast.rk4_step)
+    for i in (0, 2):
+        xi, xpi, oki = step(params, x[i], guess[i], u[i], u[i], 2e-3)
+        assert bool(oki)
+        _close(xn[i], xi, 1e-12, f"row {i}")
+        _close(xpn[i], xpi, TOL_Q, f"row {i} xp")

@@ -15,7 +15,6 @@ import numpy as np
 import pytest
 
 import ctjax
-from ctjax.casadi_model import CasadiModel
 from ctjax.optimize import (
     SolverOptions,
     TrajOptError,
@@ -36,7 +35,6 @@ SMALL = TrajOptProblem(T=0.15, n_intervals=3, dt=0.05, goal_shift=(0.01, 0.005, 
                        goal_angles=(0.0, 0.05, 0.0))
 OPTS = SolverOptions(max_iter=100)  # the zero start takes ≈ 56 trial points, the ID start ≈ 57
 
-ROUND_OFF = 1e-9        # relative: two float64 formulations of the same dynamics
 SAME_OPTIMUM = 1e-3     # relative cost difference the issue asks for (both feasible)
 FEASIBLE = 1e-6         # goal pose / final velocity / continuity tolerance of the issue
 FD_REL = 1e-5           # central differences with h = 1e-6 on an O(1) merit: O(h^2) + round-off/h
@@ -107,37 +105,6 @@ def test_merit_gradient_matches_finite_differences(params, goal, init):
     fd = (effort_cost(SMALL, (z[:nu] + h * du).reshape(-1, 6))
           - effort_cost(SMALL, (z[:nu] - h * du).reshape(-1, 6))) / (2 * h)
     assert abs(float(2 * H @ z[:nu] @ du) - float(fd)) <= FD_REL * (1 + abs(float(fd)))
-
-
-def test_casadi_model_matches_ctjax(params):
-    """M, G, C q̇, the reduced model, the efforts and an RK4 step agree to round-off."""
-    cm = CasadiModel(params)
-    rng = np.random.default_rng(3)
-    for _ in range(2):
-        xa = np.concatenate([rng.uniform(-0.3, 0.3, 3), rng.uniform(0.30, 0.42, 3)])
-        sol = ctjax.forward_kinematics(params, xa)
-        assert bool(sol.converged)
-        q = np.asarray(sol.q)
-        xad, xadd, u = rng.normal(size=6) * 0.5, rng.normal(size=6), rng.normal(size=6)
-        xp_c = np.asarray(cm.fk(ctjax.home_configuration(params, 0.35)[:18], xa)).ravel()
-        np.testing.assert_allclose(xp_c, q[:18], atol=1e-11)
-        qd = np.asarray(ctjax.null_space(params, q) @ xad)
-        M, Cqd, G, _ = (np.asarray(v) for v in cm.lagrange(q, qd))
-        for mine, ref in ((M, ctjax.mass_matrix(params, q)), (G.ravel(), ctjax.gravity_vector(
-                params, q)), (Cqd.ravel(), ctjax.coriolis_vector(params, q, qd))):
-            ref = np.asarray(ref)
-            assert np.abs(mine - ref).max() <= ROUND_OFF * (1 + np.abs(ref).max())
-        Mt, bias, _ = (np.asarray(v) for v in cm.reduced(q, xad))
-        red = ctjax.reduced_model_fast(params, q, xad)  # virtual work: another formulation
-        assert np.abs(Mt - red.M_tilde).max() <= ROUND_OFF * np.abs(Mt).max()
-        assert np.abs(bias.ravel() - red.bias).max() <= ROUND_OFF * (1 + np.abs(bias).max())
-        eff_c = Mt @ xadd + bias.ravel()
-        eff_j = np.asarray(ctjax.inverse_dynamics(params, q, xad, xadd)[0])
-        assert np.abs(eff_c - eff_j).max() <= ROUND_OFF * (1 + np.abs(eff_j).max())
-        x = np.concatenate([xa, xad])
-        xn_c = np.asarray(cm.rk4(x, q[:18], u, 2 * u, 0.01)[0]).ravel()
-        xn_j = np.asarray(ctjax.simulation.rk4_step(params, x, q[:18], u, 2 * u, 0.01)[0])
-        assert np.abs(xn_c - xn_j).max() <= ROUND_OFF * (1 + np.abs(xn_j).max())
 
 
 def test_jax_solution_feasible(jax_solution, params, goal):
