@@ -184,6 +184,19 @@ def test_cli_unreachable_goal_writes_nothing(tmp_path, capsys):
     assert not out.exists() or not any(out.iterdir())
 
 
+def test_cli_rejects_the_other_methods_options(tmp_path, capsys):
+    """--ipopt-hessian with the ctjax solver (or --dynamics with IPOPT) is an error, not
+    silently ignored, and nothing is written."""
+    from ctjax.cli import main
+
+    out = tmp_path / "out"
+    for argv, what in ((["--method", "jax", "--ipopt-hessian", "limited-memory"], "--ipopt-hessian"),
+                       (["--method", "ipopt", "--dynamics", "reference"], "--dynamics")):
+        assert main(["optimize", *argv, "--output", str(out)]) == 2
+        assert f"{what} applies to" in capsys.readouterr().err
+        assert not out.exists()
+
+
 def test_summary_keys_documented():
     """summary.json keys promised by the issue are written by the CLI (source check)."""
     import inspect

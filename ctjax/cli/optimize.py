@@ -67,14 +67,14 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help=f"b_i of the home start pose, m (default {d.b_start})")
     p.add_argument("--method", choices=("jax", "ipopt"), default="jax",
                    help="ctjax's own solver (default) or CasADi + IPOPT")
-    p.add_argument("--ipopt-hessian", choices=("exact", "limited-memory"), default="exact",
+    p.add_argument("--ipopt-hessian", choices=("exact", "limited-memory"), default=None,
                    help="with --method ipopt: CasADi's exact second derivatives (default) "
                    "or IPOPT's L-BFGS approximation (much cheaper iterations on the full "
                    "problem)")
     p.add_argument("--max-iter", type=int, default=None,
                    help="iteration limit (ctjax: trial points, accepted or not, default "
                    "150; IPOPT: iterations, default 500)")
-    p.add_argument("--dynamics", choices=("fast", "reference"), default="fast",
+    p.add_argument("--dynamics", choices=("fast", "reference"), default=None,
                    help="with --method jax: the rollouts' dynamics, ctjax.fast (default) or "
                    "the paper's reference formulation (same model to round-off, ~15x slower "
                    "Jacobians)")
@@ -122,6 +122,13 @@ def _solve_ipopt(params, problem, xa_goal, args):
 def run(args: argparse.Namespace) -> int:
     from ctjax.plots.optimisation import plot_convergence, plot_efforts, plot_motion
 
+    # options of the other method are an error, not silently ignored
+    if args.method == "jax" and args.ipopt_hessian is not None:
+        raise ValueError("--ipopt-hessian applies to --method ipopt only")
+    if args.method == "ipopt" and args.dynamics is not None:
+        raise ValueError("--dynamics applies to --method jax only (IPOPT uses the CasADi model)")
+    args.ipopt_hessian = args.ipopt_hessian or "exact"
+    args.dynamics = args.dynamics or "fast"
     params = load_params(args.params)
     problem = TrajOptProblem(T=args.T, n_intervals=args.intervals, dt=args.dt,
                              b_start=args.b_start, goal_shift=tuple(args.goal),
