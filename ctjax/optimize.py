@@ -300,6 +300,13 @@ def effort_cost(problem: TrajOptProblem, efforts: jax.Array) -> jax.Array:
 
 
 # ------------------------------------------------------------------- dynamics
+def _substep_efforts(ua, ub, j, m):
+    """Efforts at the start and end of RK4 step ``j`` of ``m`` in an interval whose efforts
+    go linearly from ``ua`` to ``ub``."""
+    a, b = j / m, (j + 1) / m
+    return ua + a * (ub - ua), ua + b * (ub - ua)
+
+
 def segment_rollout(params: Params, problem: TrajOptProblem, x0, xp0, u0, u1):
     """Φ: integrate one control interval from ``x0`` (12,) with efforts linear from ``u0``
     to ``u1`` (6,): ``steps_per_interval`` RK4 steps.  ``xp0`` (18,) warm-starts forward
@@ -309,8 +316,7 @@ def segment_rollout(params: Params, problem: TrajOptProblem, x0, xp0, u0, u1):
 
     def step(carry, j):
         x, xp, ok = carry
-        a, b = j / m, (j + 1) / m
-        x, xp, ok1 = rk4_step(params, x, xp, u0 + a * (u1 - u0), u0 + b * (u1 - u0), dt)
+        x, xp, ok1 = rk4_step(params, x, xp, *_substep_efforts(u0, u1, j, m), dt)
         return (x, xp, ok & ok1), None
 
     (x, xp, ok), _ = jax.lax.scan(step, (x0, xp0, jnp.array(True)), jnp.arange(m))
@@ -328,6 +334,8 @@ def _segments(params, problem, X0, XP0, Ua, Ub, dynamics):
     ``"fast"``: one ``scan`` over the RK4 steps of :func:`ctjax.fast.rk4_step_batch`, the
     segments as its batch; ``"reference"``: ``vmap`` of :func:`segment_rollout`.
     """
+    if dynamics not in DYNAMICS:
+        raise ValueError(f"dynamics must be one of {DYNAMICS}, got {dynamics!r}")
     if dynamics == "reference":
         return jax.vmap(lambda x, xp, a, b: segment_rollout(params, problem, x, xp, a, b))(
             X0, XP0, Ua, Ub)
@@ -335,8 +343,7 @@ def _segments(params, problem, X0, XP0, Ua, Ub, dynamics):
 
     def step(carry, j):
         x, xp, ok = carry
-        a, b = j / m, (j + 1) / m
-        x, xp, ok1 = fast.rk4_step_batch(params, x, xp, Ua + a * (Ub - Ua), Ua + b * (Ub - Ua), dt)
+        x, xp, ok1 = fast.rk4_step_batch(params, x, xp, *_substep_efforts(Ua, Ub, j, m), dt)
         return (x, xp, ok & ok1), None
 
     return jax.lax.scan(step, (X0, XP0, jnp.ones(X0.shape[0], bool)), jnp.arange(m))[0]
@@ -345,39 +352,25 @@ def _segments(params, problem, X0, XP0, Ua, Ub, dynamics):
 def _segments_jacobian(params, problem, X0, XP0, Ua, Ub, dynamics):
     """:func:`_segments` and ``∂Φ/∂(x_k, u_k, u_{k+1})`` (N, 12, 24) by forward mode.
 
-    ``"fast"`` carries the 24 tangents through the ``scan`` explicitly (each step's JVP
-    ``vmap``-ed over them, the primal computed once): ``jax.jacfwd`` of the batched fast
-    rollout compiled for over 10 min (14 GB, stopped), this in about a minute.
+    ``"fast"``: the JVP of :func:`_segments` ``vmap``-ed over 24 tangents, each seeding one
+    input of every segment at once (the segments are independent), the primal computed
+    once.  ``"reference"``: ``jacfwd`` of each segment, ``vmap``-ed over the segments.
     """
     if dynamics == "reference":
-        xe, xpe, ok, Jac = jax.vmap(
-            lambda x, p, a, b: _segment_jacobian(params, problem, x, p, a, b))(X0, XP0, Ua, Ub)
-        return xe, xpe, ok, Jac
-    m, dt = problem.steps_per_interval, problem.dt
+        return jax.vmap(lambda x, p, a, b: _segment_jacobian(params, problem, x, p, a, b))(
+            X0, XP0, Ua, Ub)
     n = X0.shape[0]
     eye = jnp.eye(24)  # tangent k seeds input k of (x_k (12), u_k (6), u_{k+1} (6))
     seed = lambda lo, hi: jnp.broadcast_to(eye[:, None, lo:hi], (24, n, hi - lo))
-    Sa, Sb = seed(12, 18), seed(18, 24)
 
-    def step(carry, j):
-        x, xp, S, ok = carry
-        a, b = j / m, (j + 1) / m
-        u0, u1 = Ua + a * (Ub - Ua), Ua + b * (Ub - Ua)
+    def ends(x, a, b):
+        xe, xpe, ok = _segments(params, problem, x, XP0, a, b, dynamics)
+        return xe, (xpe, ok)
 
-        def f(x_, u0_, u1_):
-            xn, xpn, okn = fast.rk4_step_batch(params, x_, xp, u0_, u1_, dt)
-            return xn, (xpn, okn)
-
-        def tangent(s, d0, d1):
-            return jax.jvp(f, (x, u0, u1), (s, d0, d1), has_aux=True)
-
-        xn, Sn, (xpn, okn) = jax.vmap(tangent, out_axes=(None, 0, None))(
-            S, Sa + a * (Sb - Sa), Sa + b * (Sb - Sa))
-        return (xn, xpn, Sn, ok & okn), None
-
-    x, xp, S, ok = jax.lax.scan(step, (X0, XP0, seed(0, 12), jnp.ones(n, bool)),
-                                jnp.arange(m))[0]
-    return x, xp, ok, jnp.transpose(S, (1, 2, 0))
+    xe, S, (xpe, ok) = jax.vmap(
+        lambda s, d0, d1: jax.jvp(ends, (X0, Ua, Ub), (s, d0, d1), has_aux=True),
+        out_axes=(None, 0, None))(seed(0, 12), seed(12, 18), seed(18, 24))
+    return xe, xpe, ok, jnp.transpose(S, (1, 2, 0))
 
 
 def continuity(params, problem, x_start, x_goal, efforts, X_inner, XP, dynamics="fast"):
@@ -412,9 +405,8 @@ def rollout(params: Params, problem: TrajOptProblem, x_start, efforts, xp_start=
 
         def step(c, j):
             x, xp, ok = c
-            a, b = j / m, (j + 1) / m
-            u0, u1 = uu[0] + a * (uu[1] - uu[0]), uu[0] + b * (uu[1] - uu[0])
-            x, xp, ok1 = rk4_step(params, x, xp, u0, u1, problem.dt)
+            x, xp, ok1 = rk4_step(params, x, xp, *_substep_efforts(uu[0], uu[1], j, m),
+                                  problem.dt)
             return (x, xp, ok & ok1), (x, xp)
 
         (x, xp, ok), (xs, xps) = jax.lax.scan(step, (x, xp, ok), jnp.arange(m))
@@ -648,7 +640,7 @@ def _solve_core(params, problem, opts, xa_goal, init):
         c_t = c_t.reshape(-1)
         xp_t = _next_warm_starts(s.xp, xpe_t)
         theta = jnp.sum(jnp.abs(s.c))  # |c|₁ at the accepted point
-        f_t = cost_terms(z_try, s.mu)[0]
+        f_t, _, _, g_t = cost_terms(z_try, s.mu)
         th_t = jnp.sum(jnp.abs(c_t))
         admitted = jnp.all((th_t < (1 - gam_th) * s.filt[:, 0])
                            | (f_t < s.filt[:, 1] - gam_f * s.filt[:, 0]))
@@ -673,8 +665,7 @@ def _solve_core(params, problem, opts, xa_goal, init):
         def at_accepted():
             """Linearise at the new point, update μ, solve the KKT system for the next step."""
             C = _linearize(params, problem, x_start, x_goal, z_try, s.xp, opts.dynamics)[1]
-            _, _, _, g = cost_terms(z_try, s.mu)
-            mu = jnp.where(first, s.mu, jnp.maximum(0.0, s.mu + rho * g))
+            mu = jnp.where(first, s.mu, jnp.maximum(0.0, s.mu + rho * g_t))
             val, grad, hess, g = cost_terms(z_try, mu)
             # SQP step from the KKT system: [H + δI, Cᵀ; C, 0] [dz; λ] = [-∇; -c]
             reg = opts.damping0 * h_scale
@@ -771,9 +762,7 @@ def _segments_dense(params, problem, efforts, nodes, xp_nodes):
     def one(x, xp, a, b):
         def step(c, j):
             x, xp = c
-            u0 = a + (j / m) * (b - a)
-            u1 = a + ((j + 1) / m) * (b - a)
-            x, xp, _ = rk4_step(params, x, xp, u0, u1, problem.dt)
+            x, xp, _ = rk4_step(params, x, xp, *_substep_efforts(a, b, j, m), problem.dt)
             return (x, xp), x
 
         return jax.lax.scan(step, (x, xp), jnp.arange(m))[1]
