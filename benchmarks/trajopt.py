@@ -65,6 +65,8 @@ def main(argv=None):
     ap.add_argument("--ipopt-batch", type=int, default=None,
                     help="IPOPT solves of the batch part actually run (default: all)")
     ap.add_argument("--jax-max-iter", type=int, default=None, help="ctjax trial-point limit")
+    ap.add_argument("--jax-hessian", default="exact", choices=("exact", "gauss-newton"),
+                    help="ctjax's Hessian (SolverOptions.hessian)")
     ap.add_argument("--progress", action="store_true", help="print each solver's iterations")
     ap.add_argument("--ipopt-hessian", default="exact", choices=("exact", "limited-memory"))
     ap.add_argument("--ipopt-max-time", type=float, default=None,
@@ -74,7 +76,7 @@ def main(argv=None):
     args = ap.parse_args(argv)
     params = ctjax.Params.paper()
     problem = SMALL if args.quick else TrajOptProblem()
-    opts = SolverOptions(progress=args.progress,
+    opts = SolverOptions(progress=args.progress, hessian=args.jax_hessian,
                          **({} if args.jax_max_iter is None else {"max_iter": args.jax_max_iter}))
     print(f"machine: {platform.processor() or platform.machine()}, {os.cpu_count()} cores, "
           f"jax {jax.__version__} on {jax.devices()[0].platform}")
@@ -92,7 +94,8 @@ def main(argv=None):
     rows = {"ctjax": dict(cost=float(r.cost), violation=float(r.violation),
                           iterations=int(r.iterations), evaluations=int(r.evaluations),
                           compile_s=jax_compile,
-                          solve_s=jax_solve, converged=bool(r.converged))}
+                          solve_s=jax_solve, converged=bool(r.converged),
+                          hessian=opts.hessian)}
     # ---- IPOPT
     print(f"ctjax: cost {float(r.cost):.10g}, violation {float(r.violation):.2e}, "
           f"{int(r.iterations)} steps, compile {jax_compile:.1f} s, solve {jax_solve:.1f} s",

@@ -29,26 +29,34 @@ segments are independent given their start states, so they are rolled out in par
 (``vmap`` over segments, a short ``scan`` inside each) instead of one long sequential
 scan.
 
-**Optimiser: Gauss–Newton SQP (constrained Gauss–Newton, Bock's method).**  The cost
+**Optimiser: SQP, Gauss–Newton far from the solution and Newton near it.**  The cost
 ``E = uᵀHu`` is an exact quadratic, so its Hessian ``2H`` is the Gauss–Newton Hessian;
 the continuity constraints are linearised through the rollout (``C = ∂c/∂z`` assembled
 from the 12×24 segment Jacobians, forward-mode autodiff through the RK4 steps and the
 implicit-function derivatives of forward kinematics), and each iteration solves the
-dense KKT system ``[2H + ρG_AᵀG_A, Cᵀ; C, 0] [dz; λ] = −[∇E + …; c]`` for the step and
-the continuity multipliers.  The limits ``g(z) = Gz − h ≤ 0`` (linear in the node
-states) enter as augmented-Lagrangian terms ``1/(2ρ) Σ (max(0, μ + ρg)² − μ²)`` with a
-first-order update of ``μ``.  Globalisation: a filter line search (Wächter & Biegler's,
-IPOPT's constants): a trial point is taken when no earlier (violation, objective)
-pair dominates it and it improves the objective (Armijo, for a descent step near
-feasibility) or the violation.  An ℓ1-merit line search was used first and stalled:
-near feasibility its penalty weight (twice the largest multiplier) makes the
-second-order growth of the violation along a full step outweigh the cost decrease, so
-it took steps of a few per cent and crawled (the Maratos effect).  The curvature of the
-constraints weighted by the multipliers is left out (Gauss–Newton), so convergence is
-linear: on the small test problem the step shrinks by a factor of about 0.65 per
-iteration.  (Exact second derivatives of the segments, tried, converged in 11 steps on
-the small problem but did not fit in memory for the full one, and an
-SR1 approximation of them diverged.)
+dense KKT system ``[W + ρG_AᵀG_A, Cᵀ; C, 0] [dz; λ] = −[∇E + …; c]`` for the step and
+the continuity multipliers.  ``W = 2H`` (constrained Gauss–Newton, Bock's method) while
+the violation is above ``SolverOptions.exact_below``; below it ``W`` also holds the
+constraints' curvature ``Σ_k ∇²(λ_kᵀΦ_k)`` (:func:`_segments_curvature`), and the
+reduced Hessian is shifted to be positive definite (inertia correction).  Gauss–Newton
+alone converges linearly (on the small test problem the step shrinks by about 0.65 per
+iteration, 57 trial points; on the full one it wandered at a violation of 1e-3), the
+switch to Newton takes the small problem in 14–16 trial points.  Newton from the start
+does not work: far from feasibility the multipliers are large and poor, the curvature
+they weight dominates, and the step either goes to another, costlier KKT point (7.56
+against 5.10 on the small problem) or, shifted, stalls.  The limits
+``g(z) = Gz − h ≤ 0`` (linear in the node states) enter as augmented-Lagrangian terms
+``1/(2ρ) Σ (max(0, μ + ρg)² − μ²)`` with a first-order update of ``μ``.
+Globalisation: a filter line search (Wächter & Biegler's, IPOPT's constants): a trial
+point is taken when no earlier (violation, objective) pair dominates it and it
+improves the objective (Armijo, for a descent step near feasibility) or the
+violation.  An ℓ1-merit line search was used first and stalled: near feasibility its
+penalty weight (twice the largest multiplier) makes the second-order growth of the
+violation along a full step outweigh the cost decrease, so it took steps of a few per
+cent and crawled (the Maratos effect).  Tried and dropped: a damped block-BFGS model
+of the curvature (slower than Gauss–Newton: 150 trials without converging), and
+clipping each segment's curvature block to positive semidefinite (converges, at 0.9
+per step: the blocks' negative curvature cancels the others' in the sum).
 Why not single shooting, or a penalty method: see above for conditioning; an
 augmented Lagrangian with Levenberg–Marquardt inner steps was tried first and needed
 penalties of order 1e6 × the cost curvature (efforts move the state little over one
@@ -85,6 +93,7 @@ __all__ = [
 
 EFFORT_WEIGHTS = (1.0, 1.0, 1.0, 0.01, 0.01, 0.01)  # T1..3 (N m)^2, F1..3 N^2
 DYNAMICS = ("fast", "reference")  # SolverOptions.dynamics
+HESSIANS = ("exact", "gauss-newton")  # SolverOptions.hessian
 
 
 class TrajOptError(ValueError):
@@ -164,7 +173,11 @@ class SolverOptions:
     the default) or ``"reference"`` (:mod:`ctjax.simulation`, the paper's formulation)
     for the rollouts and their Jacobians — the same RK4 model to round-off
     (``tests/test_fast.py``); the fast one linearises the full benchmark problem about 15×
-    sooner.
+    sooner.  ``hessian``: ``"exact"`` (the default: Gauss–Newton while the violation is
+    above ``exact_below``, then the Lagrangian's exact Hessian with an inertia
+    correction; converges in a few steps once there, but each such step also costs a
+    reverse-mode pass through the rollouts) or ``"gauss-newton"`` (the cost's Hessian
+    only: cheaper steps and a quicker compile, linear convergence).
     """
 
     max_iter: int = 150
@@ -175,10 +188,16 @@ class SolverOptions:
     damping0: float = 1e-10
     progress: bool = False  # print one line per iteration (jax.debug.print)
     dynamics: str = "fast"
+    hessian: str = "exact"
+    exact_below: float = 1e-3
 
     def __post_init__(self):
         if self.dynamics not in DYNAMICS:
             raise ValueError(f"SolverOptions.dynamics must be one of {DYNAMICS}, got {self.dynamics!r}")
+        if self.hessian not in HESSIANS:
+            raise ValueError(f"SolverOptions.hessian must be one of {HESSIANS}, got {self.hessian!r}")
+        if not self.exact_below >= 0:
+            raise ValueError(f"SolverOptions.exact_below must be >= 0, got {self.exact_below}")
 
 
 class History(NamedTuple):
@@ -553,12 +572,13 @@ class _State(NamedTuple):
 
 
 def _linearize(params, problem, x_start, x_goal, z, xp, dynamics="fast"):
-    """Continuity ``c`` (12N,), its Jacobian ``C`` (12N, nz), ok (), next warm starts."""
+    """Continuity ``c`` (12N,), its Jacobian ``C`` (12N, nz), ok (), next warm starts,
+    and the segment Jacobians (N, 12, 24) ``C`` is assembled from."""
     U, Xi = _unpack(problem, z)
     X = _node_states(problem, x_start, x_goal, Xi)
     xe, xpe, ok, Jac = _segments_jacobian(params, problem, X[:-1], xp, U[:-1], U[1:], dynamics)
     c = (xe - X[1:]).reshape(-1)
-    return c, _assemble_C(problem, Jac), ok.all(), _next_warm_starts(xp, xpe)
+    return c, _assemble_C(problem, Jac), ok.all(), _next_warm_starts(xp, xpe), Jac
 
 
 def _next_warm_starts(xp, xpe):
@@ -566,6 +586,58 @@ def _next_warm_starts(xp, xpe):
     segment's end ``xpe`` is the guess for the following one's start (it does not change
     the answer); the first segment keeps its own."""
     return jnp.concatenate([xp[:1], xpe[:-1]], axis=0)
+
+
+# ------------------------------------------------ curvature of the constraints
+def _segment_index(problem):
+    """Positions in ``z`` of each segment's inputs ``(x_k, u_k, u_{k+1})``: (N, 24) ints;
+    ``nz`` (a dropped slot) for the fixed start state ``x_0``."""
+    n = problem.n_intervals
+    ix = _index(problem)
+    k = np.arange(n)[:, None]
+    xk = np.where(k >= 1, ix.nu + 12 * (k - 1) + np.arange(12)[None, :], ix.nz)
+    return np.concatenate([xk, 6 * k + np.arange(6)[None, :],
+                           6 * (k + 1) + np.arange(6)[None, :]], axis=1)
+
+
+HESSIAN_FD_STEP = 1e-6  # relative one-sided step of the curvature's differences
+
+
+def _segments_curvature(params, problem, X0, XP0, Ua, Ub, Jac, lam, dynamics):
+    """``∇²_w(λ_kᵀΦ_k)`` (N, 24, 24), the multiplier-weighted curvature of each segment in
+    its inputs ``w_k = (x_k, u_k, u_{k+1})``, by one-sided differences of its gradient.
+
+    The gradient ``Jac_kᵀλ_k`` at ``w_k`` is exact (forward mode, ``Jac`` (N, 12, 24));
+    at ``w_k + h e_j`` it is reverse mode through the rollout, all 24 perturbations of
+    all segments one batch of ``24 N`` segments.  Why not ``jax.hessian``: it compiles
+    for minutes and (measured) disagrees with differences of this same reverse-mode
+    gradient in the position columns.  Error: ``O(h |∇³|)`` plus the solves' round-off
+    over ``h``, about 1e-6 relative; symmetrised.
+    """
+    n = X0.shape[0]
+    W = jnp.concatenate([X0, Ua, Ub], axis=1)
+    hj = HESSIAN_FD_STEP * (1.0 + jnp.abs(W))  # (N, 24)
+    Wp = W[None] + jnp.eye(24)[:, None, :] * hj[None]  # (24, N, 24): input j moved in all
+    Wp = Wp.reshape(24 * n, 24)
+    lam_r = jnp.tile(lam, (24, 1))
+
+    def lagrangian(Wp):
+        xe = _segments(params, problem, Wp[:, :12], jnp.tile(XP0, (24, 1)), Wp[:, 12:18],
+                       Wp[:, 18:], dynamics)[0]
+        return jnp.sum(lam_r * xe)
+
+    gp = jax.grad(lagrangian)(Wp).reshape(24, n, 24)
+    g0 = jnp.einsum("nij,ni->nj", Jac, lam)
+    H = jnp.transpose((gp - g0[None]) / jnp.transpose(hj)[:, :, None], (1, 2, 0))  # [n, i, j]
+    return 0.5 * (H + jnp.transpose(H, (0, 2, 1)))
+
+
+def _scatter_blocks(problem, B):
+    """``Σ_k P_kᵀ B_k P_k`` (nz, nz): the segment blocks (N, 24, 24) placed at their inputs."""
+    nz = _index(problem).nz
+    idx = _segment_index(problem)
+    full = jnp.zeros((nz + 1, nz + 1)).at[idx[:, :, None], idx[:, None, :]].add(B)
+    return full[:nz, :nz]
 
 
 def merit(params, problem, x_start, x_goal, z, xp, lam, mu, rho, dynamics="fast"):
@@ -664,9 +736,31 @@ def _solve_core(params, problem, opts, xa_goal, init):
 
         def at_accepted():
             """Linearise at the new point, update μ, solve the KKT system for the next step."""
-            C = _linearize(params, problem, x_start, x_goal, z_try, s.xp, opts.dynamics)[1]
+            _, C, _, _, Jac = _linearize(params, problem, x_start, x_goal, z_try, s.xp,
+                                         opts.dynamics)
             mu = jnp.where(first, s.mu, jnp.maximum(0.0, s.mu + rho * g_t))
             val, grad, hess, g = cost_terms(z_try, mu)
+            if opts.hessian == "exact":
+                # Newton near the solution: the constraints' curvature once the violation
+                # is small, weighted by the least-squares multipliers at this point,
+                # argmin |∇E + Cᵀλ|.  (The QP's own multipliers feed back: they carry the
+                # curvature term W dz of the last step, and W is weighted by them; far
+                # from the solution that loop grows without bound.)
+                Uc, Sc, Vc = jnp.linalg.svd(C, full_matrices=True)
+                lam_ls = -Uc @ ((Vc[:nc] @ grad) / Sc)
+                near = violation(c_t, g_t) <= opts.exact_below
+                U, Xi = _unpack(problem, z_try)
+                X = _node_states(problem, x_start, x_goal, Xi)
+                B = jax.lax.cond(near, lambda: _segments_curvature(
+                    params, problem, X[:-1], s.xp, U[:-1], U[1:], Jac, lam_ls.reshape(n, 12),
+                    opts.dynamics), lambda: jnp.zeros((n, 24, 24)))
+                hess = hess + _scatter_blocks(problem, B)
+                # inertia correction: the reduced Hessian ZᵀWZ (Z = Vc[nc:]ᵀ, an orthonormal
+                # basis of C's null space) shifted to be positive definite, by δ ZZᵀ, which
+                # leaves the QP's multipliers those of the unshifted system (C Z = 0)
+                Z = Vc[nc:].T
+                lmin = jnp.linalg.eigvalsh(Z.T @ hess @ Z)[0]
+                hess = hess + jnp.maximum(0.0, 1e-6 * h_scale - lmin) * (Z @ Z.T)
             # SQP step from the KKT system: [H + δI, Cᵀ; C, 0] [dz; λ] = [-∇; -c]
             reg = opts.damping0 * h_scale
             K = jnp.block([[hess + reg * jnp.eye(nz), C.T], [C, jnp.zeros((nc, nc))]])

@@ -22,6 +22,10 @@ from ctjax.optimize import (
     _index,
     _initial_guess_jit,
     _linearize,
+    _node_states,
+    _scatter_blocks,
+    _segments_curvature,
+    _unpack,
     check_goal,
     effort_cost,
     effort_hessian,
@@ -33,11 +37,12 @@ from ctjax.optimize import (
 
 SMALL = TrajOptProblem(T=0.15, n_intervals=3, dt=0.05, goal_shift=(0.01, 0.005, -0.005),
                        goal_angles=(0.0, 0.05, 0.0))
-OPTS = SolverOptions(max_iter=100)  # the zero start takes ≈ 56 trial points, the ID start ≈ 57
+OPTS = SolverOptions(max_iter=60)  # the zero start takes ≈ 14 trial points, the ID start ≈ 16
 
 SAME_OPTIMUM = 1e-3     # relative cost difference the issue asks for (both feasible)
 FEASIBLE = 1e-6         # goal pose / final velocity / continuity tolerance of the issue
 FD_REL = 1e-5           # central differences with h = 1e-6 on an O(1) merit: O(h^2) + round-off/h
+CURVATURE_REL = 1e-4    # one-sided steps of 1e-6 relative (O(h |∇³|)) vs central ones of 1e-5
 
 
 @pytest.fixture(scope="module")
@@ -75,7 +80,16 @@ def test_effort_cost_is_exact_integral():
     assert abs(float(effort_cost(SMALL, jnp.asarray(U))) - ref) < 1e-7 * ref
 
 
-def test_merit_gradient_matches_finite_differences(params, goal, init):
+@pytest.fixture(scope="module")
+def linearized(params, goal, init):
+    """The small problem's linearisation, jitted once: ``z ↦ (c, C, ok, xp, Jac)``."""
+    _, _, xp = init
+    x0 = start_state(params, SMALL)
+    xg = jnp.concatenate([goal, jnp.zeros(6)])
+    return jax.jit(lambda z_: _linearize(params, SMALL, x0, xg, z_, xp[:-1]))
+
+
+def test_merit_gradient_matches_finite_differences(params, goal, init, linearized):
     """The solver's gradient of the merit ``E + λᵀc + ρ/2 |c|²`` in the controls and node
     states (``2Hu + Cᵀ(λ + ρc)``, ``C`` by forward-mode autodiff through the RK4 rollout
     and the implicit-function derivatives of forward kinematics) vs central differences."""
@@ -88,8 +102,7 @@ def test_merit_gradient_matches_finite_differences(params, goal, init):
     rho = 1e3
     x0 = start_state(params, SMALL)
     xg = jnp.concatenate([goal, jnp.zeros(6)])
-    lin = jax.jit(lambda z_: _linearize(params, SMALL, x0, xg, z_, xp[:-1]))
-    c, C, ok, _ = lin(z)
+    c, C, ok, _, _ = linearized(z)
     assert bool(ok)
     H = jnp.asarray(effort_hessian(SMALL))
     nu = _index(SMALL).nu
@@ -105,6 +118,39 @@ def test_merit_gradient_matches_finite_differences(params, goal, init):
     fd = (effort_cost(SMALL, (z[:nu] + h * du).reshape(-1, 6))
           - effort_cost(SMALL, (z[:nu] - h * du).reshape(-1, 6))) / (2 * h)
     assert abs(float(2 * H @ z[:nu] @ du) - float(fd)) <= FD_REL * (1 + abs(float(fd)))
+
+
+def test_segment_curvature_matches_differences_of_the_jacobian(params, goal, init,
+                                                               linearized):
+    """The exact Hessian's constraint part, ``Σ_k P_kᵀ ∇²(λ_kᵀΦ_k) P_k`` (one-sided
+    differences of reverse-mode gradients), times random directions, vs central
+    differences of ``Cᵀλ`` with ``C`` from forward mode: two AD modes, two difference
+    schemes."""
+    eff, nodes, xp = init
+    z = jnp.concatenate([eff.reshape(-1), nodes[1:-1].reshape(-1)])
+    n = SMALL.n_intervals
+    rng = np.random.default_rng(3)
+    lam = jnp.asarray(rng.normal(size=12 * n))
+    x0 = start_state(params, SMALL)
+    xg = jnp.concatenate([goal, jnp.zeros(6)])
+    _, _, _, _, Jac = linearized(z)
+
+    @jax.jit
+    def curvature(z_, Jac_):
+        U, Xi = _unpack(SMALL, z_)
+        X = _node_states(SMALL, x0, xg, Xi)
+        B = _segments_curvature(params, SMALL, X[:-1], xp[:-1], U[:-1], U[1:], Jac_,
+                                lam.reshape(n, 12), "fast")
+        return _scatter_blocks(SMALL, B)
+
+    Hc = np.asarray(curvature(z, Jac))
+    np.testing.assert_allclose(Hc, Hc.T, atol=1e-12 * np.abs(Hc).max())
+    h = 1e-5
+    for _ in range(3):
+        d = jnp.asarray(rng.normal(size=_index(SMALL).nz))
+        fd = (linearized(z + h * d)[1].T @ lam - linearized(z - h * d)[1].T @ lam) / (2 * h)
+        err = np.abs(Hc @ np.asarray(d) - np.asarray(fd)).max()
+        assert err <= CURVATURE_REL * np.abs(fd).max(), (err, np.abs(fd).max())
 
 
 def test_jax_solution_feasible(jax_solution, params, goal):
@@ -191,7 +237,8 @@ def test_cli_rejects_the_other_methods_options(tmp_path, capsys):
 
     out = tmp_path / "out"
     for argv, what in ((["--method", "jax", "--ipopt-hessian", "limited-memory"], "--ipopt-hessian"),
-                       (["--method", "ipopt", "--dynamics", "reference"], "--dynamics")):
+                       (["--method", "ipopt", "--dynamics", "reference"], "--dynamics"),
+                       (["--method", "ipopt", "--hessian", "gauss-newton"], "--hessian")):
         assert main(["optimize", *argv, "--output", str(out)]) == 2
         assert f"{what} applies to" in capsys.readouterr().err
         assert not out.exists()

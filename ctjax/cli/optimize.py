@@ -78,6 +78,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="with --method jax: the rollouts' dynamics, ctjax.fast (default) or "
                    "the paper's reference formulation (same model to round-off, ~15x slower "
                    "Jacobians)")
+    p.add_argument("--hessian", choices=("exact", "gauss-newton"), default=None,
+                   help="with --method jax: Gauss-Newton then, once the violation is below "
+                   "1e-3, the exact Lagrangian Hessian (default; a few Newton steps at the "
+                   "end), or Gauss-Newton throughout (quicker compile, linear convergence)")
     p.add_argument("--quiet", action="store_true", help="no per-iteration progress")
     add_params_option(p)
     p.add_argument("--output", required=True, type=Path, metavar="DIR",
@@ -87,7 +91,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 def _solve_jax(params, problem, xa_goal, args):
     from ctjax.optimize import _initial_guess_jit, _solve_jit
 
-    opts = SolverOptions(progress=not args.quiet, dynamics=args.dynamics,
+    opts = SolverOptions(progress=not args.quiet, dynamics=args.dynamics, hessian=args.hessian,
                          **({} if args.max_iter is None else {"max_iter": args.max_iter}))
     t0 = time.perf_counter()
     init = _initial_guess_jit(params, problem, xa_goal)
@@ -127,8 +131,11 @@ def run(args: argparse.Namespace) -> int:
         raise ValueError("--ipopt-hessian applies to --method ipopt only")
     if args.method == "ipopt" and args.dynamics is not None:
         raise ValueError("--dynamics applies to --method jax only (IPOPT uses the CasADi model)")
+    if args.method == "ipopt" and args.hessian is not None:
+        raise ValueError("--hessian applies to --method jax only (use --ipopt-hessian)")
     args.ipopt_hessian = args.ipopt_hessian or "exact"
     args.dynamics = args.dynamics or "fast"
+    args.hessian = args.hessian or "exact"
     params = load_params(args.params)
     problem = TrajOptProblem(T=args.T, n_intervals=args.intervals, dt=args.dt,
                              b_start=args.b_start, goal_shift=tuple(args.goal),
@@ -170,6 +177,7 @@ def run(args: argparse.Namespace) -> int:
     feasible = r["violation"] <= 1e-6 and not limit_msg
     summary = {
         "method": args.method, "dynamics": args.dynamics if args.method == "jax" else "casadi",
+        "hessian": args.hessian if args.method == "jax" else args.ipopt_hessian,
         "cost": r["cost"], "max_violation": r["violation"],
         "iterations": r["iterations"], "compile_s": r["compile_s"], "solve_s": r["solve_s"],
         "converged": bool(r["converged"]), "feasible": bool(feasible),
