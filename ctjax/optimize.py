@@ -47,10 +47,15 @@ they weight dominates, and the step either goes to another, costlier KKT point (
 against 5.10 on the small problem) or, shifted, stalls.  The limits
 ``g(z) = Gz − h ≤ 0`` (linear in the node states) enter as augmented-Lagrangian terms
 ``1/(2ρ) Σ (max(0, μ + ρg)² − μ²)`` with a first-order update of ``μ``.
-Globalisation: a filter line search (Wächter & Biegler's, IPOPT's constants): a trial
-point is taken when no earlier (violation, objective) pair dominates it and it
-improves the objective (Armijo, for a descent step near feasibility) or the
-violation.  An ℓ1-merit line search was used first and stalled: near feasibility its
+Globalisation: a filter (Wächter & Biegler's, IPOPT's constants): a trial point is
+taken when no earlier (violation, objective) pair dominates it and it improves the
+objective (Armijo, for a descent step near feasibility) or the violation.  A rejected
+trial re-solves the KKT system at the accepted point with the primal block damped
+(Levenberg–Marquardt, ×10 per rejection, relaxed ÷10 per acceptance); only past a
+damping of 1e6 × the cost's curvature scale is the step length halved instead.
+Halving along the undamped Gauss–Newton direction (the line search before) left the
+full problem wandering at violations of 2e-3 – 1e-2 for 150 trial points; damped, it
+reached 1e-5 within 100.  An ℓ1-merit line search was used first and stalled: near feasibility its
 penalty weight (twice the largest multiplier) makes the second-order growth of the
 violation along a full step outweigh the cost decrease, so it took steps of a few per
 cent and crawled (the Maratos effect).  Tried and dropped: a damped block-BFGS model
@@ -569,6 +574,8 @@ class _State(NamedTuple):
     n_acc: jax.Array       # accepted steps so far
     done: jax.Array
     hist: History
+    W: jax.Array           # (nz, nz) the step's model Hessian at z (before damping)
+    damp: jax.Array        # Levenberg–Marquardt damping of the next KKT solve
 
 
 def _linearize(params, problem, x_start, x_goal, z, xp, dynamics="fast"):
@@ -691,12 +698,17 @@ def _solve_core(params, problem, opts, xa_goal, init):
     # when the filter admits it and it improves the objective (Armijo, when the step
     # is a descent direction and the point nearly feasible) or the violation
     gam_th, gam_f, eta, s_th, s_f, delta = 1e-5, 1e-5, 1e-4, 1.1, 2.3, 1.0
+    # a rejected trial damps the KKT system's primal block (Levenberg–Marquardt), from
+    # lm_first, ×10 per rejection, ÷10 per acceptance; the step length is halved only
+    # once the damping passes lm_max (relative to the cost's curvature scale)
+    lm_first, lm_max = 1e-3 * h_scale, 1e6 * h_scale
     nan = jnp.full(opts.max_iter, jnp.nan)
     filt0 = jnp.full((opts.max_iter + 1, 2), jnp.inf)
     st = _State(z0, xp_nodes0[:-1], jnp.zeros(nc), jnp.zeros((nc, nz)), jnp.array(False),
                 jnp.zeros(nz), jnp.array(jnp.inf), jnp.array(0.0), filt0,
                 jnp.zeros(nc), jnp.zeros(G.shape[0]), jnp.array(1.0), jnp.array(0),
-                jnp.array(0), jnp.array(False), History(nan, nan, nan, nan, nan, nan))
+                jnp.array(0), jnp.array(False), History(nan, nan, nan, nan, nan, nan),
+                jnp.zeros((nz, nz)), jnp.array(0.0))
 
     def cond(s):
         return (~s.done) & (s.k < opts.max_iter)
@@ -763,24 +775,33 @@ def _solve_core(params, problem, opts, xa_goal, init):
                 hess = hess + jnp.maximum(0.0, 1e-6 * h_scale - lmin) * (Z @ Z.T)
             # SQP step from the KKT system: [H + δI, Cᵀ; C, 0] [dz; λ] = [-∇; -c]
             reg = opts.damping0 * h_scale
-            K = jnp.block([[hess + reg * jnp.eye(nz), C.T], [C, jnp.zeros((nc, nc))]])
+            damp = jnp.where(s.damp <= lm_first * 1.0001, 0.0, s.damp / 10)  # trust again
+            K = jnp.block([[hess + (reg + damp) * jnp.eye(nz), C.T], [C, jnp.zeros((nc, nc))]])
             sol = jnp.linalg.solve(K, -jnp.concatenate([grad, c_t]))
             dz_new = sol[:nz]
             stat = jnp.max(jnp.abs(grad + C.T @ s.lam)) / (1.0 + jnp.max(jnp.abs(grad)))
             small = jnp.max(jnp.abs(dz_new)) <= opts.tol_step * (1.0 + jnp.max(jnp.abs(z_try)))
-            return C, mu, dz_new, sol[nz:], val, grad @ dz_new, violation(c_t, g), stat, small
+            return (C, mu, dz_new, sol[nz:], val, grad @ dz_new, violation(c_t, g), stat, small,
+                    hess, damp)
 
-        def at_rejected():  # the accepted point's numbers again
+        def at_rejected():
+            """The accepted point's numbers again, and a shorter step from it: the KKT
+            system re-solved with the primal block damped ten times more."""
             _, grad, _, g = cost_terms(s.z, s.mu)
             stat = jnp.max(jnp.abs(grad + s.C.T @ s.lam)) / (1.0 + jnp.max(jnp.abs(grad)))
-            return (s.C, s.mu, s.dz, s.lam, s.f, s.gdz, violation(s.c, g), stat,
-                    jnp.array(False))
+            damp = jnp.maximum(s.damp * 10, lm_first)
+            K = jnp.block([[s.W + (opts.damping0 * h_scale + damp) * jnp.eye(nz), s.C.T],
+                           [s.C, jnp.zeros((nc, nc))]])
+            sol = jnp.linalg.solve(K, -jnp.concatenate([grad, s.c]))
+            return (s.C, s.mu, sol[:nz], sol[nz:], s.f, grad @ sol[:nz], violation(s.c, g),
+                    stat, jnp.array(False), s.W, damp)
 
-        C, mu, dz, lam, f, gdz, viol, stat, small = jax.lax.cond(
+        C, mu, dz, lam, f, gdz, viol, stat, small, W, damp = jax.lax.cond(
             accept, at_accepted, at_rejected)
         done = (viol <= opts.tol_violation) & ok & ((stat <= opts.tol_stationarity) | small)
         done = done & ~first & accept
-        alpha = jnp.where(accept, 1.0, s.alpha * 0.5)
+        # full steps while the damping can still grow; past that, halve the step length
+        alpha = jnp.where(accept | (damp < lm_max), 1.0, s.alpha * 0.5)
         i = s.k
         h = s.hist
         cost = z[:nU] @ Hm @ z[:nU]
@@ -792,7 +813,7 @@ def _solve_core(params, problem, opts, xa_goal, init):
                        h.grad_norm.at[i].set(stat), h.step.at[i].set(step),
                        h.alpha.at[i].set(s.alpha), h.merit.at[i].set(f))
         return _State(z, xp, c, C, ok, dz, f, gdz, filt, lam, mu, alpha,
-                      s.k + 1, s.n_acc + (accept & ~first), done, hist)
+                      s.k + 1, s.n_acc + (accept & ~first), done, hist, W, damp)
 
     s = jax.lax.while_loop(cond, body, st)
     U, Xi = _unpack(problem, s.z)
