@@ -691,6 +691,13 @@ def _solve_core(params, problem, opts, xa_goal, init):
         hess = jnp.zeros((nz, nz)).at[:nU, :nU].set(2 * Hm) + rho * Ga.T @ Ga
         return val, grad, hess, g
 
+    def kkt_step(W, damp, C, grad, c):
+        """SQP step and multipliers: [W + (δ₀ + damp) I, Cᵀ; C, 0] [dz; λ] = [-∇; -c]."""
+        K = jnp.block([[W + (opts.damping0 * h_scale + damp) * jnp.eye(nz), C.T],
+                       [C, jnp.zeros((nc, nc))]])
+        sol = jnp.linalg.solve(K, -jnp.concatenate([grad, c]))
+        return sol[:nz], sol[nz:]
+
     def violation(c, g):
         return jnp.maximum(jnp.max(jnp.abs(c)), jnp.maximum(0.0, jnp.max(g, initial=0.0)))
 
@@ -773,15 +780,11 @@ def _solve_core(params, problem, opts, xa_goal, init):
                 Z = Vc[nc:].T
                 lmin = jnp.linalg.eigvalsh(Z.T @ hess @ Z)[0]
                 hess = hess + jnp.maximum(0.0, 1e-6 * h_scale - lmin) * (Z @ Z.T)
-            # SQP step from the KKT system: [H + δI, Cᵀ; C, 0] [dz; λ] = [-∇; -c]
-            reg = opts.damping0 * h_scale
             damp = jnp.where(s.damp <= lm_first * 1.0001, 0.0, s.damp / 10)  # trust again
-            K = jnp.block([[hess + (reg + damp) * jnp.eye(nz), C.T], [C, jnp.zeros((nc, nc))]])
-            sol = jnp.linalg.solve(K, -jnp.concatenate([grad, c_t]))
-            dz_new = sol[:nz]
+            dz_new, lam_new = kkt_step(hess, damp, C, grad, c_t)
             stat = jnp.max(jnp.abs(grad + C.T @ s.lam)) / (1.0 + jnp.max(jnp.abs(grad)))
             small = jnp.max(jnp.abs(dz_new)) <= opts.tol_step * (1.0 + jnp.max(jnp.abs(z_try)))
-            return (C, mu, dz_new, sol[nz:], val, grad @ dz_new, violation(c_t, g), stat, small,
+            return (C, mu, dz_new, lam_new, val, grad @ dz_new, violation(c_t, g), stat, small,
                     hess, damp)
 
         def at_rejected():
@@ -790,10 +793,8 @@ def _solve_core(params, problem, opts, xa_goal, init):
             _, grad, _, g = cost_terms(s.z, s.mu)
             stat = jnp.max(jnp.abs(grad + s.C.T @ s.lam)) / (1.0 + jnp.max(jnp.abs(grad)))
             damp = jnp.maximum(s.damp * 10, lm_first)
-            K = jnp.block([[s.W + (opts.damping0 * h_scale + damp) * jnp.eye(nz), s.C.T],
-                           [s.C, jnp.zeros((nc, nc))]])
-            sol = jnp.linalg.solve(K, -jnp.concatenate([grad, s.c]))
-            return (s.C, s.mu, sol[:nz], sol[nz:], s.f, grad @ sol[:nz], violation(s.c, g),
+            dz_new, lam_new = kkt_step(s.W, damp, s.C, grad, s.c)
+            return (s.C, s.mu, dz_new, lam_new, s.f, grad @ dz_new, violation(s.c, g),
                     stat, jnp.array(False), s.W, damp)
 
         C, mu, dz, lam, f, gdz, viol, stat, small, W, damp = jax.lax.cond(
