@@ -45,8 +45,15 @@ switch to Newton takes the small problem in 14–16 trial points.  Newton from t
 does not work: far from feasibility the multipliers are large and poor, the curvature
 they weight dominates, and the step either goes to another, costlier KKT point (7.56
 against 5.10 on the small problem) or, shifted, stalls.  The limits
-``g(z) = Gz − h ≤ 0`` (linear in the node states) enter as augmented-Lagrangian terms
-``1/(2ρ) Σ (max(0, μ + ρg)² − μ²)`` with a first-order update of ``μ``.
+``g(z) = Gz − h ≤ 0`` (bounds on the node states, linear in ``z``) enter each step's KKT
+system as equalities for a working set: the violated rows, and the rows at their bound
+whose multiplier ``ν`` is positive (a row whose multiplier turns negative is let go).
+A full step puts every working row exactly on its bound.  (An augmented-Lagrangian term
+``1/(2ρ) Σ (max(0, μ + ρg)² − μ²)`` with a first-order update of ``μ`` did this first:
+on the full problem, with 57 limit rows active at the optimum, it stalled at a limit
+excess of 3.3e-8 with the continuity at 1e-16 — the filter, which saw only ``|c|``,
+rejected every step that traded cost for the excess.)  The filter's infeasibility is
+``|c|₁`` plus the limits' excess.
 Globalisation: a filter (Wächter & Biegler's, IPOPT's constants): a trial point is
 taken when no earlier (violation, objective) pair dominates it and it improves the
 objective (Armijo, for a descent step near feasibility) or the violation.  A rejected
@@ -92,7 +99,7 @@ __all__ = [
     "TrajOptProblem", "SolverOptions", "TrajOptResult", "History", "TrajOptError",
     "EFFORT_WEIGHTS", "goal_pose", "goal_actuators", "start_state", "effort_hessian",
     "effort_cost", "initial_guess", "segment_rollout", "continuity", "rollout",
-    "solve", "solve_batch", "merit", "check_goal", "limit_violations",
+    "solve", "solve_batch", "check_goal", "limit_violations",
     "segment_trajectory", "verify",
 ]
 
@@ -172,8 +179,7 @@ class SolverOptions:
     solution (state units: rad, m, rad/s, m/s); ``tol_stationarity``: max-norm of the
     Lagrangian's gradient relative to ``1 + |∇E|``; ``tol_step``: or a step below this
     (relative to ``1 + |z|``); ``max_iter``: trial points (linearisations, the history
-    length); ``rho0``: penalty of the limit rows relative to the cost Hessian's scale;
-    ``damping0``: regularisation of the KKT matrix's primal block (relative);
+    length); ``damping0``: regularisation of the KKT matrix's primal block (relative);
     ``progress``: print one line per trial; ``dynamics``: ``"fast"`` (:mod:`ctjax.fast`,
     the default) or ``"reference"`` (:mod:`ctjax.simulation`, the paper's formulation)
     for the rollouts and their Jacobians — the same RK4 model to round-off
@@ -189,7 +195,6 @@ class SolverOptions:
     tol_violation: float = 1e-9
     tol_stationarity: float = 1e-8
     tol_step: float = 1e-9
-    rho0: float = 1e6
     damping0: float = 1e-10
     progress: bool = False  # print one line per iteration (jax.debug.print)
     dynamics: str = "fast"
@@ -568,7 +573,7 @@ class _State(NamedTuple):
     gdz: jax.Array         # ∇f · dz
     filt: jax.Array        # (max_iter + 1, 2) filter entries (θ, f); +inf = empty
     lam: jax.Array         # continuity multipliers (12N,)
-    mu: jax.Array          # limit multipliers
+    mu: jax.Array          # limit multipliers ν ≥ 0 (n_limits,)
     alpha: jax.Array       # step length of the pending trial
     k: jax.Array           # trials so far
     n_acc: jax.Array       # accepted steps so far
@@ -576,6 +581,8 @@ class _State(NamedTuple):
     hist: History
     W: jax.Array           # (nz, nz) the step's model Hessian at z (before damping)
     damp: jax.Array        # Levenberg–Marquardt damping of the next KKT solve
+    g: jax.Array           # (n_limits,) limit rows Gz − h at z (≤ 0 feasible)
+    act: jax.Array         # (n_limits,) bool, the working set of the step dz
 
 
 def _linearize(params, problem, x_start, x_goal, z, xp, dynamics="fast"):
@@ -606,6 +613,12 @@ def _segment_index(problem):
     return np.concatenate([xk, 6 * k + np.arange(6)[None, :],
                            6 * (k + 1) + np.arange(6)[None, :]], axis=1)
 
+
+# The limits' working set (m and rad): a row is held as an equality when violated by more
+# than ACTIVE_TOL (above round-off, so a row the last step put on its bound and let go
+# stays let go), or when within ACTIVE_WINDOW of its bound with a positive multiplier.
+ACTIVE_TOL = 1e-12
+ACTIVE_WINDOW = 1e-6
 
 HESSIAN_FD_STEP = 1e-6  # relative one-sided step of the curvature's differences
 
@@ -647,19 +660,6 @@ def _scatter_blocks(problem, B):
     return full[:nz, :nz]
 
 
-def merit(params, problem, x_start, x_goal, z, xp, lam, mu, rho, dynamics="fast"):
-    """The augmented-Lagrangian merit ``φ`` () at ``z`` (reverse-mode differentiable)."""
-    Hm = jnp.asarray(effort_hessian(problem))
-    U, Xi = _unpack(problem, z)
-    c, _, _ = continuity(params, problem, x_start, x_goal, U, Xi, xp, dynamics)
-    c = c.reshape(-1)
-    G, hv = _limits_matrix(params, problem)
-    g = G @ z - hv
-    u = z[:_index(problem).nu]
-    return (u @ Hm @ u + lam @ c + 0.5 * rho * c @ c
-            + 0.5 / rho * jnp.sum(jnp.maximum(0.0, mu + rho * g) ** 2 - mu ** 2))
-
-
 def _solve_core(params, problem, opts, xa_goal, init):
     """One goal; ``init = (efforts (N+1, 6), nodes (N+1, 12), xp_nodes (N+1, 18))``.
 
@@ -677,26 +677,39 @@ def _solve_core(params, problem, opts, xa_goal, init):
     Hm = jnp.asarray(effort_hessian(problem))
     G, hv = _limits_matrix(params, problem)
     h_scale = jnp.max(jnp.diag(Hm))
-    rho = opts.rho0 * h_scale  # penalty of the limit rows, relative to the cost's curvature
+    ng = G.shape[0]
+    hess_E = jnp.zeros((nz, nz)).at[:nU, :nU].set(2 * Hm)
 
-    def cost_terms(z, mu):
-        """Effort cost plus the augmented-Lagrangian term of the limits: value, gradient,
-        Gauss–Newton Hessian."""
+    def cost_terms(z):
+        """Effort cost: value, gradient, Hessian; and the limit rows ``g = Gz − h``."""
         u = z[:nU]
-        g = G @ z - hv
-        m_eff = jnp.maximum(0.0, mu + rho * g)
-        val = u @ Hm @ u + 0.5 / rho * jnp.sum(m_eff ** 2 - mu ** 2)
-        grad = jnp.concatenate([2 * Hm @ u, jnp.zeros(ix.nx)]) + G.T @ m_eff
-        Ga = G * ((mu + rho * g) > 0)[:, None]
-        hess = jnp.zeros((nz, nz)).at[:nU, :nU].set(2 * Hm) + rho * Ga.T @ Ga
-        return val, grad, hess, g
+        return u @ Hm @ u, jnp.concatenate([2 * Hm @ u, jnp.zeros(ix.nx)]), hess_E, G @ z - hv
 
-    def kkt_step(W, damp, C, grad, c):
-        """SQP step and multipliers: [W + (δ₀ + damp) I, Cᵀ; C, 0] [dz; λ] = [-∇; -c]."""
-        K = jnp.block([[W + (opts.damping0 * h_scale + damp) * jnp.eye(nz), C.T],
-                       [C, jnp.zeros((nc, nc))]])
-        sol = jnp.linalg.solve(K, -jnp.concatenate([grad, c]))
-        return sol[:nz], sol[nz:]
+    def working_set(g, nu):
+        """Limit rows held as equalities in the next step: the violated ones, and those
+        at their bound whose multiplier says they should stay there (a row whose
+        multiplier turned negative is let go)."""
+        return (g > ACTIVE_TOL) | ((nu > 0) & (g > -ACTIVE_WINDOW))
+
+    def kkt_step(W, damp, C, grad, c, act, g):
+        """SQP step and multipliers: the continuity rows and the working set's limit rows
+        ``G_a`` as equalities, ``[W + (δ₀ + damp) I, Cᵀ, G_aᵀ; C, 0, 0; G_a, 0, 0]
+        [dz; λ; ν] = −[∇E; c; g_a]`` (the other limit rows read ``ν_i = 0``).
+        Returns ``(dz, λ, ν ≥ 0)``."""
+        Ga = G * act[:, None]
+        K = jnp.block([
+            [W + (opts.damping0 * h_scale + damp) * jnp.eye(nz), C.T, Ga.T],
+            [C, jnp.zeros((nc, nc + ng))],
+            [Ga, jnp.zeros((ng, nc)), -jnp.diag(1.0 - act)]])
+        sol = jnp.linalg.solve(K, -jnp.concatenate([grad, c, g * act]))
+        return sol[:nz], sol[nz:nz + nc], jnp.maximum(0.0, sol[nz + nc:])
+
+    def stationarity(grad, C, lam, nu):
+        return jnp.max(jnp.abs(grad + C.T @ lam + G.T @ nu)) / (1.0 + jnp.max(jnp.abs(grad)))
+
+    def theta(c, g):
+        """The filter's infeasibility: ``|c|₁`` plus the limits' excess."""
+        return jnp.sum(jnp.abs(c)) + jnp.sum(jnp.maximum(0.0, g))
 
     def violation(c, g):
         return jnp.maximum(jnp.max(jnp.abs(c)), jnp.maximum(0.0, jnp.max(g, initial=0.0)))
@@ -713,9 +726,9 @@ def _solve_core(params, problem, opts, xa_goal, init):
     filt0 = jnp.full((opts.max_iter + 1, 2), jnp.inf)
     st = _State(z0, xp_nodes0[:-1], jnp.zeros(nc), jnp.zeros((nc, nz)), jnp.array(False),
                 jnp.zeros(nz), jnp.array(jnp.inf), jnp.array(0.0), filt0,
-                jnp.zeros(nc), jnp.zeros(G.shape[0]), jnp.array(1.0), jnp.array(0),
+                jnp.zeros(nc), jnp.zeros(ng), jnp.array(1.0), jnp.array(0),
                 jnp.array(0), jnp.array(False), History(nan, nan, nan, nan, nan, nan),
-                jnp.zeros((nz, nz)), jnp.array(0.0))
+                jnp.zeros((nz, nz)), jnp.array(0.0), jnp.zeros(ng), jnp.zeros(ng, bool))
 
     def cond(s):
         return (~s.done) & (s.k < opts.max_iter)
@@ -730,14 +743,14 @@ def _solve_core(params, problem, opts, xa_goal, init):
                                       opts.dynamics)
         c_t = c_t.reshape(-1)
         xp_t = _next_warm_starts(s.xp, xpe_t)
-        theta = jnp.sum(jnp.abs(s.c))  # |c|₁ at the accepted point
-        f_t, _, _, g_t = cost_terms(z_try, s.mu)
-        th_t = jnp.sum(jnp.abs(c_t))
+        theta_s = theta(s.c, s.g)  # at the accepted point
+        f_t, _, _, g_t = cost_terms(z_try)
+        th_t = theta(c_t, g_t)
         admitted = jnp.all((th_t < (1 - gam_th) * s.filt[:, 0])
                            | (f_t < s.filt[:, 1] - gam_f * s.filt[:, 0]))
-        switching = (s.gdz < 0) & (s.alpha * (-s.gdz) ** s_f > delta * theta ** s_th)
+        switching = (s.gdz < 0) & (s.alpha * (-s.gdz) ** s_f > delta * theta_s ** s_th)
         armijo = f_t <= s.f + eta * s.alpha * s.gdz
-        better = (th_t <= (1 - gam_th) * theta) | (f_t <= s.f - gam_f * theta)
+        better = (th_t <= (1 - gam_th) * theta_s) | (f_t <= s.f - gam_f * theta_s)
         tiny = s.alpha < 1e-8  # no admissible step along dz: take it (restart the filter)
         accept = first | (jnp.isfinite(f_t) & jnp.isfinite(th_t) & ok_t
                           & ((admitted & jnp.where(switching, armijo, better)) | tiny))
@@ -745,7 +758,7 @@ def _solve_core(params, problem, opts, xa_goal, init):
         grow = accept & ~first & ~(switching & armijo)
         filt = jnp.where(tiny, filt0, s.filt)
         filt = filt.at[s.n_acc + 1].set(jnp.where(
-            grow, jnp.array([(1 - gam_th) * theta, s.f - gam_f * theta]),
+            grow, jnp.array([(1 - gam_th) * theta_s, s.f - gam_f * theta_s]),
             filt[s.n_acc + 1]))
         filt = filt.at[0].set(jnp.where(first, jnp.array([1e4 * jnp.maximum(1.0, th_t),
                                                           -jnp.inf]), filt[0]))
@@ -754,11 +767,11 @@ def _solve_core(params, problem, opts, xa_goal, init):
         step = jnp.where(first, 0.0, jnp.max(jnp.abs(z_try - s.z))) * accept
 
         def at_accepted():
-            """Linearise at the new point, update μ, solve the KKT system for the next step."""
+            """Linearise at the new point, solve the KKT system for the next step."""
             _, C, _, _, Jac = _linearize(params, problem, x_start, x_goal, z_try, s.xp,
                                          opts.dynamics)
-            mu = jnp.where(first, s.mu, jnp.maximum(0.0, s.mu + rho * g_t))
-            val, grad, hess, g = cost_terms(z_try, mu)
+            val, grad, hess, g = cost_terms(z_try)
+            act = working_set(g, s.mu)
             if opts.hessian == "exact":
                 # Newton near the solution: the constraints' curvature once the violation
                 # is small, weighted by the least-squares multipliers at this point,
@@ -766,7 +779,7 @@ def _solve_core(params, problem, opts, xa_goal, init):
                 # curvature term W dz of the last step, and W is weighted by them; far
                 # from the solution that loop grows without bound.)
                 Uc, Sc, Vc = jnp.linalg.svd(C, full_matrices=True)
-                lam_ls = -Uc @ ((Vc[:nc] @ grad) / Sc)
+                lam_ls = -Uc @ ((Vc[:nc] @ (grad + G.T @ s.mu)) / Sc)
                 near = violation(c_t, g_t) <= opts.exact_below
                 U, Xi = _unpack(problem, z_try)
                 X = _node_states(problem, x_start, x_goal, Xi)
@@ -781,23 +794,23 @@ def _solve_core(params, problem, opts, xa_goal, init):
                 lmin = jnp.linalg.eigvalsh(Z.T @ hess @ Z)[0]
                 hess = hess + jnp.maximum(0.0, 1e-6 * h_scale - lmin) * (Z @ Z.T)
             damp = jnp.where(s.damp <= lm_first * 1.0001, 0.0, s.damp / 10)  # trust again
-            dz_new, lam_new = kkt_step(hess, damp, C, grad, c_t)
-            stat = jnp.max(jnp.abs(grad + C.T @ s.lam)) / (1.0 + jnp.max(jnp.abs(grad)))
+            dz_new, lam_new, nu_new = kkt_step(hess, damp, C, grad, c_t, act, g)
+            stat = stationarity(grad, C, s.lam, s.mu)
             small = jnp.max(jnp.abs(dz_new)) <= opts.tol_step * (1.0 + jnp.max(jnp.abs(z_try)))
-            return (C, mu, dz_new, lam_new, val, grad @ dz_new, violation(c_t, g), stat, small,
-                    hess, damp)
+            return (C, nu_new, dz_new, lam_new, val, grad @ dz_new, violation(c_t, g), stat,
+                    small, hess, damp, g, act)
 
         def at_rejected():
             """The accepted point's numbers again, and a shorter step from it: the KKT
             system re-solved with the primal block damped ten times more."""
-            _, grad, _, g = cost_terms(s.z, s.mu)
-            stat = jnp.max(jnp.abs(grad + s.C.T @ s.lam)) / (1.0 + jnp.max(jnp.abs(grad)))
+            _, grad, _, g = cost_terms(s.z)
+            stat = stationarity(grad, s.C, s.lam, s.mu)
             damp = jnp.maximum(s.damp * 10, lm_first)
-            dz_new, lam_new = kkt_step(s.W, damp, s.C, grad, s.c)
-            return (s.C, s.mu, dz_new, lam_new, s.f, grad @ dz_new, violation(s.c, g),
-                    stat, jnp.array(False), s.W, damp)
+            dz_new, lam_new, nu_new = kkt_step(s.W, damp, s.C, grad, s.c, s.act, g)
+            return (s.C, nu_new, dz_new, lam_new, s.f, grad @ dz_new, violation(s.c, g),
+                    stat, jnp.array(False), s.W, damp, g, s.act)
 
-        C, mu, dz, lam, f, gdz, viol, stat, small, W, damp = jax.lax.cond(
+        C, mu, dz, lam, f, gdz, viol, stat, small, W, damp, g, act = jax.lax.cond(
             accept, at_accepted, at_rejected)
         done = (viol <= opts.tol_violation) & ok & ((stat <= opts.tol_stationarity) | small)
         done = done & ~first & accept
@@ -814,7 +827,7 @@ def _solve_core(params, problem, opts, xa_goal, init):
                        h.grad_norm.at[i].set(stat), h.step.at[i].set(step),
                        h.alpha.at[i].set(s.alpha), h.merit.at[i].set(f))
         return _State(z, xp, c, C, ok, dz, f, gdz, filt, lam, mu, alpha,
-                      s.k + 1, s.n_acc + (accept & ~first), done, hist, W, damp)
+                      s.k + 1, s.n_acc + (accept & ~first), done, hist, W, damp, g, act)
 
     s = jax.lax.while_loop(cond, body, st)
     U, Xi = _unpack(problem, s.z)

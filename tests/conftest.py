@@ -11,6 +11,20 @@ import pytest
 
 import ctjax
 
+# Heaviest files first (measured on the 2-core machine: the solver's tests ~9 min, the
+# benchmark smoke run ~3.5 min, the optimiser's derivatives ~3 min, ...), so that
+# pytest-xdist (``--dist loadfile``, one file per worker at a time) starts them at once and
+# the light files fill in beside them; in collection (alphabetical) order the solver's file
+# started last and ran alone for its last ~6 min.
+_HEAVY_FIRST = ("test_optimize.py", "test_benchmark_smoke.py", "test_optimize_derivatives.py",
+                "test_simulation.py", "test_dynamics.py", "test_fast.py", "test_casadi_model.py")
+
+
+def pytest_collection_modifyitems(items):
+    rank = {name: i for i, name in enumerate(_HEAVY_FIRST)}
+    items.sort(key=lambda item: rank.get(item.path.name, len(rank)))  # stable within a file
+
+
 # Random actuator values are drawn inside a margin of the planning limits, where the
 # default robot assembles and stays well away from singularities.
 _BETA_RANGE = 0.15  # rad
@@ -61,3 +75,23 @@ def random_states(p: ctjax.Params, n: int, seed: int = 0):
     xad = rng.normal(0.0, 0.5, (n, 6)) * np.array([1, 1, 1, 0.2, 0.2, 0.2])
     xadd = rng.normal(0.0, 2.0, (n, 6)) * np.array([1, 1, 1, 0.2, 0.2, 0.2])
     return q, jnp.asarray(xad), jnp.asarray(xadd)
+
+
+# ---------------------------------------------- the small trajectory-optimisation problem
+@pytest.fixture(scope="session")
+def small_goal(params):
+    """Goal actuators (6,) of ``trajopt_small.SMALL`` (inverse kinematics, limits checked)."""
+    from trajopt_small import SMALL
+
+    from ctjax.optimize import check_goal
+    return check_goal(params, SMALL)
+
+
+@pytest.fixture(scope="session")
+def small_init(params, small_goal):
+    """Zero-efforts start point ``(efforts, nodes, xp_nodes)`` of ``SMALL``: it saves
+    compiling the inverse dynamics (the solver finds the gravity load)."""
+    from trajopt_small import SMALL
+
+    from ctjax.optimize import _initial_guess_jit
+    return _initial_guess_jit(params, SMALL, small_goal, "zero")

@@ -1,0 +1,16 @@
+"""The small version of the trajectory-optimisation benchmark (issue 5) that the tests solve.
+
+T = 0.15 s, 3 control intervals, RK4 with dt = 50 ms (1 step per interval), a small goal:
+the same structure as the full problem (multiple shooting, limits, goal at rest), small
+enough that every jitted function compiles once and solves in seconds.  Its fixtures
+(``small_goal``, ``small_init``) are in ``conftest.py``.
+"""
+
+from ctjax.optimize import SolverOptions, TrajOptProblem
+
+SMALL = TrajOptProblem(T=0.15, n_intervals=3, dt=0.05, goal_shift=(0.01, 0.005, -0.005),
+                       goal_angles=(0.0, 0.05, 0.0))
+OPTS = SolverOptions(max_iter=60)  # the zero start takes ≈ 14 trial points, the ID start ≈ 16
+
+SAME_OPTIMUM = 1e-3     # relative cost difference the issue asks for (both feasible)
+FEASIBLE = 1e-6         # goal pose / final velocity / continuity tolerance of the issue
