@@ -65,7 +65,7 @@ def main(argv=None):
     ap.add_argument("--ipopt-batch", type=int, default=None,
                     help="IPOPT solves of the batch part actually run (default: all)")
     ap.add_argument("--jax-max-iter", type=int, default=None, help="ctjax trial-point limit")
-    ap.add_argument("--jax-hessian", default="exact", choices=("exact", "gauss-newton"),
+    ap.add_argument("--jax-hessian", default="gauss-newton", choices=("exact", "gauss-newton"),
                     help="ctjax's Hessian (SolverOptions.hessian)")
     ap.add_argument("--progress", action="store_true", help="print each solver's iterations")
     ap.add_argument("--ipopt-hessian", default="exact", choices=("exact", "limited-memory"))

@@ -29,22 +29,24 @@ segments are independent given their start states, so they are rolled out in par
 (``vmap`` over segments, a short ``scan`` inside each) instead of one long sequential
 scan.
 
-**Optimiser: SQP, Gauss–Newton far from the solution and Newton near it.**  The cost
-``E = uᵀHu`` is an exact quadratic, so its Hessian ``2H`` is the Gauss–Newton Hessian;
-the continuity constraints are linearised through the rollout (``C = ∂c/∂z`` assembled
-from the 12×24 segment Jacobians, forward-mode autodiff through the RK4 steps and the
-implicit-function derivatives of forward kinematics), and each iteration solves the
-dense KKT system ``[W + ρG_AᵀG_A, Cᵀ; C, 0] [dz; λ] = −[∇E + …; c]`` for the step and
-the continuity multipliers.  ``W = 2H`` (constrained Gauss–Newton, Bock's method) while
-the violation is above ``SolverOptions.exact_below``; below it ``W`` also holds the
-constraints' curvature ``Σ_k ∇²(λ_kᵀΦ_k)`` (:func:`_segments_curvature`), and the
-reduced Hessian is shifted to be positive definite (inertia correction).  Gauss–Newton
-alone converges linearly (on the small test problem the step shrinks by about 0.65 per
-iteration, 57 trial points; on the full one it wandered at a violation of 1e-3), the
-switch to Newton takes the small problem in 14–16 trial points.  Newton from the start
-does not work: far from feasibility the multipliers are large and poor, the curvature
-they weight dominates, and the step either goes to another, costlier KKT point (7.56
-against 5.10 on the small problem) or, shifted, stalls.  The limits
+**Optimiser: SQP with a Gauss–Newton Hessian, optionally Newton near the solution.**
+The cost ``E = uᵀHu`` is an exact quadratic, so its Hessian ``2H`` is the Gauss–Newton
+Hessian; the continuity constraints are linearised through the rollout (``C = ∂c/∂z``
+assembled from the 12×24 segment Jacobians, forward-mode autodiff through the RK4 steps
+and the implicit-function derivatives of forward kinematics), and each iteration solves
+the dense KKT system ``[W, Cᵀ, G_aᵀ; C, 0, 0; G_a, 0, 0] [dz; λ; ν] = −[∇E; c; g_a]`` for
+the step and the multipliers.  ``W = 2H`` (constrained Gauss–Newton, Bock's method; the
+default, ``SolverOptions(hessian="gauss-newton")``): linear convergence, at a rate set by
+the constraints' curvature the model leaves out — the full benchmark problem (20 ms
+segments) converges in 15 trial points, the small test problem (50 ms segments) in about
+55.  With ``hessian="exact"``, once the violation is below ``SolverOptions.exact_below``
+``W`` also holds the constraints' curvature ``Σ_k ∇²(λ_kᵀΦ_k)``
+(:func:`_segments_curvature`), and the reduced Hessian is shifted to be positive
+definite (inertia correction): the small problem then takes 14–16 trial points, but a
+curvature evaluation costs 30–100 s on the full one.  Newton from the start does not
+work: far from feasibility the multipliers are large and poor, the curvature they weight
+dominates, and the step either goes to another, costlier KKT point (7.56 against 5.10 on
+the small problem) or, shifted, stalls.  The limits
 ``g(z) = Gz − h ≤ 0`` (bounds on the node states, linear in ``z``) enter each step's KKT
 system as equalities for a working set: the violated rows, and the rows at their bound
 whose multiplier ``ν`` is positive (a row whose multiplier turns negative is let go).
@@ -184,11 +186,13 @@ class SolverOptions:
     the default) or ``"reference"`` (:mod:`ctjax.simulation`, the paper's formulation)
     for the rollouts and their Jacobians — the same RK4 model to round-off
     (``tests/test_fast.py``); the fast one linearises the full benchmark problem about 15×
-    sooner.  ``hessian``: ``"exact"`` (the default: Gauss–Newton while the violation is
-    above ``exact_below``, then the Lagrangian's exact Hessian with an inertia
-    correction; converges in a few steps once there, but each such step also costs a
-    reverse-mode pass through the rollouts) or ``"gauss-newton"`` (the cost's Hessian
-    only: cheaper steps and a quicker compile, linear convergence).
+    sooner.  ``hessian``: ``"gauss-newton"`` (the default: the cost's Hessian only;
+    linear convergence, cheap steps, a compile half as long; the full benchmark problem
+    in 15 trial points, the small test problem in about 55) or ``"exact"`` (Gauss–Newton
+    while the violation is above ``exact_below``, then the Lagrangian's exact Hessian
+    with an inertia correction: the test problem in 14–16 trial points, but each Newton
+    step costs a reverse-mode pass through the rollouts, 30–100 s on the full problem,
+    where it also took a worse path).
     """
 
     max_iter: int = 150
@@ -198,7 +202,7 @@ class SolverOptions:
     damping0: float = 1e-10
     progress: bool = False  # print one line per iteration (jax.debug.print)
     dynamics: str = "fast"
-    hessian: str = "exact"
+    hessian: str = "gauss-newton"
     exact_below: float = 1e-3
 
     def __post_init__(self):
@@ -773,26 +777,28 @@ def _solve_core(params, problem, opts, xa_goal, init):
             val, grad, hess, g = cost_terms(z_try)
             act = working_set(g, s.mu)
             if opts.hessian == "exact":
-                # Newton near the solution: the constraints' curvature once the violation
-                # is small, weighted by the least-squares multipliers at this point,
-                # argmin |∇E + Cᵀλ|.  (The QP's own multipliers feed back: they carry the
-                # curvature term W dz of the last step, and W is weighted by them; far
-                # from the solution that loop grows without bound.)
-                Uc, Sc, Vc = jnp.linalg.svd(C, full_matrices=True)
-                lam_ls = -Uc @ ((Vc[:nc] @ (grad + G.T @ s.mu)) / Sc)
+                def newton_hessian():
+                    """The constraints' curvature, weighted by the least-squares multipliers
+                    at this point, argmin |∇E + Gᵀν + Cᵀλ|.  (The QP's own multipliers feed
+                    back: they carry the curvature term W dz of the last step, and W is
+                    weighted by them; far from the solution that loop grows without bound.)
+                    Then the inertia correction: the reduced Hessian ZᵀWZ (Z = Vc[nc:]ᵀ, an
+                    orthonormal basis of C's null space) shifted to be positive definite by
+                    δ ZZᵀ, which leaves the QP's multipliers those of the unshifted system."""
+                    Uc, Sc, Vc = jnp.linalg.svd(C, full_matrices=True)
+                    lam_ls = -Uc @ ((Vc[:nc] @ (grad + G.T @ s.mu)) / Sc)
+                    U, Xi = _unpack(problem, z_try)
+                    X = _node_states(problem, x_start, x_goal, Xi)
+                    B = _segments_curvature(params, problem, X[:-1], s.xp, U[:-1], U[1:], Jac,
+                                            lam_ls.reshape(n, 12), opts.dynamics)
+                    W = hess + _scatter_blocks(problem, B)
+                    Z = Vc[nc:].T
+                    lmin = jnp.linalg.eigvalsh(Z.T @ W @ Z)[0]
+                    return W + jnp.maximum(0.0, 1e-6 * h_scale - lmin) * (Z @ Z.T)
+
+                # Newton once the violation is small; Gauss–Newton (the cost's Hessian) before
                 near = violation(c_t, g_t) <= opts.exact_below
-                U, Xi = _unpack(problem, z_try)
-                X = _node_states(problem, x_start, x_goal, Xi)
-                B = jax.lax.cond(near, lambda: _segments_curvature(
-                    params, problem, X[:-1], s.xp, U[:-1], U[1:], Jac, lam_ls.reshape(n, 12),
-                    opts.dynamics), lambda: jnp.zeros((n, 24, 24)))
-                hess = hess + _scatter_blocks(problem, B)
-                # inertia correction: the reduced Hessian ZᵀWZ (Z = Vc[nc:]ᵀ, an orthonormal
-                # basis of C's null space) shifted to be positive definite, by δ ZZᵀ, which
-                # leaves the QP's multipliers those of the unshifted system (C Z = 0)
-                Z = Vc[nc:].T
-                lmin = jnp.linalg.eigvalsh(Z.T @ hess @ Z)[0]
-                hess = hess + jnp.maximum(0.0, 1e-6 * h_scale - lmin) * (Z @ Z.T)
+                hess = jax.lax.cond(near, newton_hessian, lambda: hess)
             damp = jnp.where(s.damp <= lm_first * 1.0001, 0.0, s.damp / 10)  # trust again
             dz_new, lam_new, nu_new = kkt_step(hess, damp, C, grad, c_t, act, g)
             stat = stationarity(grad, C, s.lam, s.mu)

@@ -16,7 +16,7 @@ import json
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from trajopt_small import FEASIBLE, OPTS, SAME_OPTIMUM, SMALL
+from trajopt_small import FEASIBLE, OPTS, OPTS_EXACT, SAME_OPTIMUM, SMALL
 
 from ctjax.optimize import (
     TrajOptError,
@@ -90,6 +90,17 @@ def test_batch_equals_one_at_a_time(params, jax_solution, goal, init):
         np.testing.assert_allclose(np.asarray(rb.efforts[k]), np.asarray(r.efforts),
                                    rtol=1e-7, atol=1e-7 * float(np.abs(r.efforts).max()))
         assert abs(float(rb.cost[k]) - float(r.cost)) <= 1e-8 * float(r.cost)
+
+
+def test_exact_hessian_reaches_the_same_optimum_sooner(params, goal, init, jax_solution):
+    """``hessian="exact"`` (Newton once the violation is below ``exact_below``) from the
+    same start: the same minimiser, in fewer trial points than Gauss–Newton, whose
+    convergence is only linear (measured: about 14 against 54)."""
+    r = solve(params, SMALL, OPTS_EXACT, xa_goal=goal, init=init)
+    assert bool(r.converged) and float(r.violation) <= FEASIBLE
+    rel = abs(float(r.cost) - float(jax_solution.cost)) / float(jax_solution.cost)
+    assert rel < SAME_OPTIMUM, (float(r.cost), float(jax_solution.cost))
+    assert int(r.evaluations) < int(jax_solution.evaluations)
 
 
 def dataclass_goal(params, shift, angles):

@@ -10,7 +10,10 @@ from ctjax.optimize import SolverOptions, TrajOptProblem
 
 SMALL = TrajOptProblem(T=0.15, n_intervals=3, dt=0.05, goal_shift=(0.01, 0.005, -0.005),
                        goal_angles=(0.0, 0.05, 0.0))
-OPTS = SolverOptions(max_iter=60)  # the zero start takes ≈ 14 trial points, the ID start ≈ 16
+# Gauss–Newton (the default): the zero start takes ≈ 54 trial points, the ID start ≈ 58;
+# with the exact Hessian near the solution, ≈ 14 and ≈ 16
+OPTS = SolverOptions(max_iter=100)
+OPTS_EXACT = SolverOptions(max_iter=60, hessian="exact")
 
 SAME_OPTIMUM = 1e-3     # relative cost difference the issue asks for (both feasible)
 FEASIBLE = 1e-6         # goal pose / final velocity / continuity tolerance of the issue

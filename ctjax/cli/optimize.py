@@ -80,9 +80,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    "the paper's reference formulation (same model to round-off, ~15x slower "
                    "Jacobians)")
     p.add_argument("--hessian", choices=("exact", "gauss-newton"), default=None,
-                   help="with --method jax: Gauss-Newton then, once the violation is below "
-                   "1e-3, the exact Lagrangian Hessian (default; a few Newton steps at the "
-                   "end), or Gauss-Newton throughout (quicker compile, linear convergence)")
+                   help="with --method jax: Gauss-Newton throughout (default; cheap steps, "
+                   "linear convergence), or Gauss-Newton then, once the violation is below "
+                   "1e-3, the exact Lagrangian Hessian (a few Newton steps at the end, each "
+                   "a reverse-mode pass through the rollouts; slower on the full problem)")
     p.add_argument("--quiet", action="store_true", help="no per-iteration progress")
     add_params_option(p)
     p.add_argument("--output", required=True, type=Path, metavar="DIR",
@@ -136,7 +137,7 @@ def run(args: argparse.Namespace) -> int:
         raise ValueError("--hessian applies to --method jax only (use --ipopt-hessian)")
     args.ipopt_hessian = args.ipopt_hessian or "exact"
     args.dynamics = args.dynamics or "fast"
-    args.hessian = args.hessian or "exact"
+    args.hessian = args.hessian or "gauss-newton"
     params = load_params(args.params)
     problem = TrajOptProblem(T=args.T, n_intervals=args.intervals, dt=args.dt,
                              b_start=args.b_start, goal_shift=tuple(args.goal),
