@@ -217,8 +217,9 @@ class SolverOptions:
 class History(NamedTuple):
     """Per-trial record, each (max_iter,) (NaN after the last trial): effort cost, max
     constraint violation, Lagrangian gradient max-norm (relative), accepted step
-    max-norm (0 for a rejected trial), step length tried, objective (effort cost plus
-    the limits' augmented-Lagrangian term) at the accepted point."""
+    max-norm (0 for a rejected trial), step length tried, and the filter's objective at
+    the accepted point (the effort cost, since the limits became a working set; kept so
+    that the history's columns stay the same)."""
 
     cost: jax.Array
     violation: jax.Array
