@@ -7,9 +7,9 @@ T1^2 + T2^2 + T3^2 + 0.01 (F1^2 + F2^2 + F3^2) (N m, N) with efforts piecewise l
 --intervals intervals, the limits b_min <= b_i <= b_max, |beta_i| <= beta_max (from
 --params) at every node, and the dynamics integrated by RK4 with step --dt s.
 
---method jax: ctjax's SQP solver (Gauss-Newton, then Newton near the solution; the
-limits as a working set of equalities; a filter, Levenberg-Marquardt damping of rejected
-trials) on a multiple-shooting transcription, jit-compiled; --method ipopt: the same
+--method jax: ctjax's SQP solver (Gauss-Newton; with --hessian exact, Newton near the
+solution; the limits as a working set of equalities; a filter, Levenberg-Marquardt
+damping of rejected trials) on a multiple-shooting transcription, jit-compiled; --method ipopt: the same
 discretised problem with CasADi's Opti stack and IPOPT.
 
 Writes to --output DIR: efforts.csv (t, T1..3, F1..3 at the nodes), motion.csv (every
