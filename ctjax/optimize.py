@@ -191,7 +191,9 @@ class SolverOptions:
     in 15 trial points, the small test problem in about 55) or ``"exact"`` (Gauss–Newton
     while the violation is above ``exact_below``, then the Lagrangian's exact Hessian
     with an inertia correction: the test problem in 14–16 trial points, but each Newton
-    step costs a reverse-mode pass through the rollouts, 30–100 s on the full problem).
+    step costs a reverse-mode pass through the rollouts, 30–100 s on the full problem,
+    whose inverse-dynamics start is already below ``exact_below``, so that Newton starts
+    with poor multipliers and takes a long detour).
     """
 
     max_iter: int = 150
