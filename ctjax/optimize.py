@@ -750,8 +750,9 @@ def _solve_core(params, problem, opts, xa_goal, init):
         c_t = c_t.reshape(-1)
         xp_t = _next_warm_starts(s.xp, xpe_t)
         theta_s = theta(s.c, s.g)  # at the accepted point
-        f_t, _, _, g_t = cost_terms(z_try)
+        f_t, grad_t, hess_t, g_t = cost_terms(z_try)
         th_t = theta(c_t, g_t)
+        viol_t = violation(c_t, g_t)
         admitted = jnp.all((th_t < (1 - gam_th) * s.filt[:, 0])
                            | (f_t < s.filt[:, 1] - gam_f * s.filt[:, 0]))
         switching = (s.gdz < 0) & (s.alpha * (-s.gdz) ** s_f > delta * theta_s ** s_th)
@@ -776,7 +777,7 @@ def _solve_core(params, problem, opts, xa_goal, init):
             """Linearise at the new point, solve the KKT system for the next step."""
             _, C, _, _, Jac = _linearize(params, problem, x_start, x_goal, z_try, s.xp,
                                          opts.dynamics)
-            val, grad, hess, g = cost_terms(z_try)
+            grad, hess, g = grad_t, hess_t, g_t
             act = working_set(g, s.mu)
             if opts.hessian == "exact":
                 def newton_hessian():
@@ -799,24 +800,24 @@ def _solve_core(params, problem, opts, xa_goal, init):
                     return W + jnp.maximum(0.0, 1e-6 * h_scale - lmin) * (Z @ Z.T)
 
                 # Newton once the violation is small; Gauss–Newton (the cost's Hessian) before
-                near = violation(c_t, g_t) <= opts.exact_below
+                near = viol_t <= opts.exact_below
                 hess = jax.lax.cond(near, newton_hessian, lambda: hess)
             damp = jnp.where(s.damp <= lm_first * 1.0001, 0.0, s.damp / 10)  # trust again
             dz_new, lam_new, nu_new = kkt_step(hess, damp, C, grad, c_t, act, g)
             stat = stationarity(grad, C, s.lam, s.mu)
             small = jnp.max(jnp.abs(dz_new)) <= opts.tol_step * (1.0 + jnp.max(jnp.abs(z_try)))
-            return (C, nu_new, dz_new, lam_new, val, grad @ dz_new, violation(c_t, g), stat,
+            return (C, nu_new, dz_new, lam_new, f_t, grad @ dz_new, viol_t, stat,
                     small, hess, damp, g, act)
 
         def at_rejected():
             """The accepted point's numbers again, and a shorter step from it: the KKT
             system re-solved with the primal block damped ten times more."""
-            _, grad, _, g = cost_terms(s.z)
+            _, grad, _, _ = cost_terms(s.z)
             stat = stationarity(grad, s.C, s.lam, s.mu)
             damp = jnp.maximum(s.damp * 10, lm_first)
-            dz_new, lam_new, nu_new = kkt_step(s.W, damp, s.C, grad, s.c, s.act, g)
-            return (s.C, nu_new, dz_new, lam_new, s.f, grad @ dz_new, violation(s.c, g),
-                    stat, jnp.array(False), s.W, damp, g, s.act)
+            dz_new, lam_new, nu_new = kkt_step(s.W, damp, s.C, grad, s.c, s.act, s.g)
+            return (s.C, nu_new, dz_new, lam_new, s.f, grad @ dz_new, violation(s.c, s.g),
+                    stat, jnp.array(False), s.W, damp, s.g, s.act)
 
         C, mu, dz, lam, f, gdz, viol, stat, small, W, damp, g, act = jax.lax.cond(
             accept, at_accepted, at_rejected)
