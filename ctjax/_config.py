@@ -15,6 +15,14 @@ the kernels run the batch inline, so ctjax sets ``PJRT_NPROC=1`` before JAX crea
 client, unless the user has set ``PJRT_NPROC`` already (their choice is kept, at their risk).
 Batch parallelism across cores is still available through several CPU devices
 (``jax_num_cpu_devices`` and ``ctjax.simulate(..., mesh=...)``).
+
+Compile time.  ctjax's kernels are long chains of scalar element-wise code over the batch
+(unrolled 6×6 eliminations, closed-form frames), thousands of fusions per program.  XLA:CPU's
+MLIR fusion emitters take about twice as long to compile them as the classic LLVM IR emitters,
+for the same run time (measured: forward-dynamics gradient 9.8 → 5.0 s, one RK4 step's
+gradient 83 → 56 s; ``benchmarks/README.md``).  So ctjax adds
+``--xla_cpu_use_fusion_emitters=false`` to ``XLA_FLAGS`` before JAX starts, unless the user
+has set that flag already (their choice is kept).
 """
 
 import os
@@ -22,6 +30,9 @@ import warnings
 
 _SET_BY_CTJAX = "PJRT_NPROC" not in os.environ
 os.environ.setdefault("PJRT_NPROC", "1")
+_FUSION_FLAG = "--xla_cpu_use_fusion_emitters"
+if _FUSION_FLAG not in os.environ.get("XLA_FLAGS", ""):
+    os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + f" {_FUSION_FLAG}=false").strip()
 
 import jax  # noqa: E402  (after PJRT_NPROC, which JAX reads when it creates the CPU client)
 

@@ -497,14 +497,15 @@ def _barrier(x):
     is "every element of the first leaf is finite", over the whole batch, also under
     ``vmap`` (a custom batching rule; a batched predicate would make the ``cond`` a
     select, which fuses again — the vmapped trajectory optimiser then did not compile
-    in 6 min).  The other branch keeps the finite elements and turns the rest into
-    NaN, so one failed row does not spoil the others in a batch.
+    in 6 min).  The other branch is the identity behind an ``optimization_barrier`` (so
+    XLA cannot fold the two branches into one), so one failed row does not spoil the
+    others in a batch.  It used to be an element-wise ``where(isfinite(a), a, nan)``,
+    which XLA compiled (and JAX differentiated) for every leaf: the identity cut the
+    forward dynamics' kernels from 713 to 489 and its gradient's compile by a third.
     """
     leaves = jax.tree.leaves(x)
     pred = _all_finite(lax.stop_gradient(leaves[0]))
-    return jax.lax.cond(pred, lambda y: y, lambda y: jax.tree.map(
-        lambda a: jnp.where(jnp.isfinite(a), a, jnp.nan) if jnp.issubdtype(a.dtype, jnp.floating)
-        else a, y), x)
+    return jax.lax.cond(pred, lambda y: y, lax.optimization_barrier, x)
 
 
 def _state(params: Params, q: jax.Array) -> _State:
