@@ -28,6 +28,7 @@ import jax.numpy as jnp
 import numpy as np
 
 import ctjax
+from ctjax import fast
 from ctjax.ipopt_baseline import IpoptBaseline
 from ctjax.optimize import (
     SolverOptions,
@@ -72,6 +73,13 @@ def main(argv=None):
     ap.add_argument("--ipopt-max-time", type=float, default=None,
                     help="IPOPT wall-time limit per solve, s (its time is then a lower bound)")
     ap.add_argument("--ipopt-jit", action="store_true", help="CasADi C code generation")
+    ap.add_argument("--ipopt-warm", action="store_true",
+                    help="also start IPOPT at ctjax's answer (is it a KKT point of IPOPT's NLP, "
+                         "at the same cost?); its own row 'ipopt_warm'")
+    ap.add_argument("--ipopt-warm-max-time", type=float, default=None,
+                    help="IPOPT's wall-clock limit for the warm start, s")
+    ap.add_argument("--jax-batch-max-iter", type=int, default=None,
+                    help="ctjax trial-point limit in the batch part (default: --jax-max-iter's)")
     ap.add_argument("--output", type=Path, default=None, help="write results.json here")
     args = ap.parse_args(argv)
     params = ctjax.Params.paper()
@@ -107,6 +115,20 @@ def main(argv=None):
     rows["ipopt"] = dict(cost=ip.cost, violation=ip.violation, iterations=ip.iterations,
                          compile_s=ip.build_s, solve_s=ip.solve_s, converged=ip.success,
                          status=ip.status)
+    if args.ipopt_warm:
+        # the root finder's warm starts: ctjax's passive coordinates at its own nodes
+        fk = jax.jit(fast.forward_kinematics_batch)(params, r.nodes[:, :6], init[2])
+        warm = IpoptBaseline(params, problem, hessian=args.ipopt_hessian, jit=args.ipopt_jit,
+                             max_wall_time=args.ipopt_warm_max_time,
+                             print_level=5 if args.progress else 0, model=base.model)
+        iw = warm.solve(np.asarray(xa), (np.asarray(r.efforts), np.asarray(r.nodes),
+                                         np.asarray(fk.q[:, :18])), warm=True)
+        rows["ipopt_warm"] = dict(cost=iw.cost, violation=iw.violation,
+                                  iterations=iw.iterations, compile_s=iw.build_s,
+                                  solve_s=iw.solve_s, converged=iw.success, status=iw.status,
+                                  start_cost=iw.history["cost"][0] if iw.history["cost"] else None,
+                                  start_violation=(iw.history["violation"][0]
+                                                   if iw.history["violation"] else None))
     print(f"\n{'':10s}{'cost':>16s}{'violation':>12s}{'iters':>7s}{'compile s':>11s}"
           f"{'solve s':>10s}")
     for k, v in rows.items():
@@ -117,6 +139,11 @@ def main(argv=None):
     print(f"relative cost difference {rel:.2e}; solve-time ratio ctjax/ipopt "
           f"{jax_solve / ip.solve_s:.3f}")
     result = {"problem": dataclasses.asdict(problem), "single": rows, "relative_cost": rel}
+    if args.ipopt_warm:
+        w = rows["ipopt_warm"]
+        result["relative_cost_warm"] = abs(rows["ctjax"]["cost"] - w["cost"]) / w["cost"]
+        print(f"IPOPT started at ctjax's answer: {w['status']}, relative cost difference "
+              f"{result['relative_cost_warm']:.2e}")
 
     # ---- batch
     if args.batch:
@@ -124,8 +151,10 @@ def main(argv=None):
         inits = [tuple(np.asarray(v) for v in _initial_guess_jit(params, problem, jnp.asarray(g)))
                  for g in goals]
         stacked = tuple(jnp.asarray(np.stack([i[j] for i in inits])) for j in range(3))
+        bopts = (opts if args.jax_batch_max_iter is None
+                 else dataclasses.replace(opts, max_iter=args.jax_batch_max_iter))
         t0 = time.perf_counter()
-        bcomp = _solve_batch_jit.lower(params, problem, opts, jnp.asarray(goals),
+        bcomp = _solve_batch_jit.lower(params, problem, bopts, jnp.asarray(goals),
                                        stacked).compile()
         b_compile = time.perf_counter() - t0
         t0 = time.perf_counter()

@@ -87,18 +87,39 @@ class IpoptBaseline:
         if jit:  # generate C for the NLP functions and their derivatives, compile it
             plugin.update({"jit": True, "compiler": "shell",
                            "jit_options": {"flags": ["-O1"], "verbose": False}})
-        opti.solver("ipopt", plugin, {
+        self._plugin = plugin
+        self._ipopt = {
             "tol": tol, "constr_viol_tol": tol, "print_level": print_level,
             "max_iter": max_iter, "hessian_approximation": hessian,
             "mu_strategy": "adaptive",
-            **({} if max_wall_time is None else {"max_wall_time": float(max_wall_time)})})
+            **({} if max_wall_time is None else {"max_wall_time": float(max_wall_time)})}
+        opti.solver("ipopt", plugin, self._ipopt)
+        self._warm = False
         self.opti, self.U, self.Xi, self.x0, self.xg, self.XPg = opti, U, Xi, x0, xg, XPg
         self.cost, self.F = cost, F
         self.build_s = time.perf_counter() - t0
 
-    def solve(self, xa_goal, init=None) -> IpoptResult:
+    def _set_warm(self, warm: bool) -> None:
+        if warm == self._warm:
+            return
+        # Started at (near) a solution: a barrier parameter and bound pushes that keep the
+        # start where it is (IPOPT's defaults move every variable 1 % off an active bound),
+        # least-squares equality multipliers, bound multipliers from the barrier.
+        extra = {"mu_strategy": "monotone", "mu_init": 1e-9, "bound_push": 1e-10,
+                 "bound_frac": 1e-10, "slack_bound_push": 1e-10, "slack_bound_frac": 1e-10,
+                 "constr_mult_init_max": 1e8, "bound_mult_init_method": "mu-based"}
+        self.opti.solver("ipopt", self._plugin, {**self._ipopt, **(extra if warm else {})})
+        self._warm = warm
+
+    def solve(self, xa_goal, init=None, *, warm: bool = False) -> IpoptResult:
         """Solve for goal actuators ``xa_goal`` (6,); ``init`` = ``(efforts, nodes,
-        xp_nodes)`` as from :func:`ctjax.optimize.initial_guess` (computed if omitted)."""
+        xp_nodes)`` as from :func:`ctjax.optimize.initial_guess` (computed if omitted).
+
+        ``warm=True``: ``init`` is (close to) a solution, e.g. ctjax's, and IPOPT should
+        check it rather than start an interior-point path from it: barrier parameter
+        1e-9 and bound pushes 1e-10 (see :meth:`_set_warm`).  A KKT point of this NLP
+        then ends in a few iterations at the same cost."""
+        self._set_warm(warm)
         p, prob, opti = self.params, self.problem, self.opti
         n = prob.n_intervals
         xa_goal = np.asarray(xa_goal, dtype=float)
