@@ -46,6 +46,7 @@ Layout: every function is unbatched; ``jax.vmap`` it.  float64 throughout.
 
 from __future__ import annotations
 
+from functools import partial
 from typing import NamedTuple
 
 import jax
@@ -637,6 +638,39 @@ def _rows_to_cols(*arrays):
     return tuple(jnp.asarray(a, dtype=jnp.float64).T for a in arrays)
 
 
+# Columns per chunk of a large batch.  Every intermediate of the batch-last kernels is one
+# (…, B) array, hundreds of them; at B = 4096 they spill out of cache and the evaluation is
+# memory-bound.  A ``lax.map`` over chunks of 256 columns keeps them in cache: forward
+# dynamics at batch 4096 on one core went from 26 to 13 µs per evaluation (64–512 alike).
+CHUNK = 256
+
+
+def _in_chunks(core, *cols):
+    """``core(*cols)`` for batch-last arrays (…, B), evaluated ``CHUNK`` columns at a time.
+
+    Chunk ``i`` holds columns ``i, i + k, i + 2k, …`` (``k`` chunks): a batch split
+    contiguously over devices then splits each chunk the same way, so the loop over
+    chunks stays local to every device.  The last columns are padded by repeating the
+    final one (a valid state), and cut off again.  Outputs: any pytree of (…, B) arrays.
+    """
+    B = cols[0].shape[-1]
+    if B < 2 * CHUNK:
+        return core(*cols)
+    k = -(-B // CHUNK)
+    pad = k * CHUNK - B
+
+    def split(a):
+        if pad:
+            a = jnp.concatenate([a, jnp.repeat(a[..., -1:], pad, axis=-1)], axis=-1)
+        return jnp.moveaxis(a.reshape(a.shape[:-1] + (CHUNK, k)), -1, 0)
+
+    def merge(o):
+        return jnp.moveaxis(o, 0, -1).reshape(o.shape[1:-1] + (CHUNK * k,))[..., :B]
+
+    out = lax.map(lambda xs: core(*xs), tuple(split(a) for a in cols))
+    return jax.tree.map(merge, out)
+
+
 def reduced_model_fast(params: Params, q: jax.Array, xad: jax.Array) -> ReducedModel:
     """The reduced model (Eq. 34) ``M̃ Ẍa + bias = F̄`` at a closed ``q`` (24,).
 
@@ -666,9 +700,10 @@ def forward_dynamics_batch(params: Params, q: jax.Array, xad: jax.Array,
     """:func:`forward_dynamics` over rows: ``q`` (B, 24), ``xad``, ``efforts`` (B, 6) → (B, 6).
 
     Works with the batch as the last (contiguous) axis internally, so every quantity
-    is one vector over the batch and XLA vectorises the whole evaluation.
+    is one vector over the batch and XLA vectorises the whole evaluation; batches of
+    ``2 * CHUNK`` rows or more run ``CHUNK`` columns at a time (see :data:`CHUNK`).
     """
-    return _forward_dynamics(params, *_rows_to_cols(q, xad, efforts)).T
+    return _in_chunks(partial(_forward_dynamics, params), *_rows_to_cols(q, xad, efforts)).T
 
 
 # ------------------------------------------------------- forward kinematics
@@ -813,9 +848,10 @@ def forward_kinematics_batch(params: Params, xa: jax.Array, guess: jax.Array
     """:func:`forward_kinematics` over rows: ``xa`` (B, 6), ``guess`` (B, 18).
 
     Returns ``q`` (B, 24), ``residual`` (B,), ``converged`` (B,).  The Newton loop runs
-    until every row has converged (or the iteration limit); each row is reported.
+    until every row of a chunk (:data:`CHUNK`) has converged (or the iteration limit);
+    each row is reported.
     """
-    sol = _forward_kinematics(params, *_rows_to_cols(xa, guess))
+    sol = _in_chunks(partial(_forward_kinematics, params), *_rows_to_cols(xa, guess))
     return KinematicsSolution(sol.q.T, sol.residual, sol.converged)
 
 
@@ -863,7 +899,8 @@ def rk4_step_batch(params: Params, x: jax.Array, xp_guess: jax.Array, u0: jax.Ar
 
     Returns ``(x_next (B, 12), xp_next (B, 18), converged (B,))``.
     """
-    xn, xp, ok = _rk4_step(params, *_rows_to_cols(x, xp_guess, u0, u1), dt)
+    xn, xp, ok = _in_chunks(lambda *a: _rk4_step(params, *a, dt),
+                            *_rows_to_cols(x, xp_guess, u0, u1))
     return xn.T, xp.T, ok
 
 
@@ -900,7 +937,7 @@ def inverse_dynamics_batch(params: Params, q: jax.Array, xad: jax.Array, xadd: j
     Returns ``(efforts (B, 6), lam (B, 18))``.
     """
     _check_method(method)
-    eff, lam = _inverse_dynamics(params, *_rows_to_cols(q, xad, xadd))
+    eff, lam = _in_chunks(partial(_inverse_dynamics, params), *_rows_to_cols(q, xad, xadd))
     return eff.T, lam.T
 
 

@@ -223,3 +223,24 @@ def test_failed_row_does_not_spoil_the_batch(params, states):
         assert bool(oki)
         _close(xn[i], xi, 1e-12, f"row {i}")
         _close(xpn[i], xpi, TOL_Q, f"row {i} xp")
+
+
+def test_large_batches_run_in_chunks_equal_to_unchunked(params, states):
+    """A batch of ``2 * CHUNK + 3`` rows runs as a ``lax.map`` over chunks (strided
+    columns, the last chunk padded): every row equals the same rows evaluated in one
+    unchunked call (a batch below ``2 * CHUNK``), to round-off, and a failed row stays
+    confined to its own row."""
+    n = 2 * fast.CHUNK + 3
+    idx = np.arange(n) % N_STATES
+    q, v, e = states["q"][idx], states["xad"][idx], states["eff"][idx]
+    xa, guess = states["xa"][idx], states["guess"][idx]
+    xa = xa.at[n - 2, 0].set(jnp.nan)           # one failed row, in the padded chunk
+    big = jax.jit(fast.forward_dynamics_batch)(params, q, v, e)
+    small = jax.jit(fast.forward_dynamics_batch)(params, states["q"], states["xad"], states["eff"])
+    _close(big, small[idx], 1e-12, "Ẍa, chunked vs unchunked")
+    sol = jax.jit(fast.forward_kinematics_batch)(params, xa, guess)
+    ref = jax.jit(fast.forward_kinematics_batch)(params, states["xa"], states["guess"])
+    ok = np.ones(n, bool)
+    ok[n - 2] = False
+    assert np.asarray(sol.converged).tolist() == ok.tolist()
+    _close(np.asarray(sol.q)[ok], np.asarray(ref.q)[idx][ok], TOL_Q, "q, chunked vs unchunked")
