@@ -37,6 +37,7 @@ import statistics
 import subprocess
 import sys
 import time
+from functools import partial
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
@@ -96,17 +97,23 @@ def _use_cpu_devices(n: int) -> None:
               file=sys.stderr)
 
 
-def _rows(*arrays):
-    """Split row-batched arrays (B, ...) over all CPU devices along B (when it divides).
+def _rows(fn, *arrays):
+    """``fn`` (a function of row-batched arrays (B, ...) returning row-batched outputs) and
+    ``arrays``, split over all CPU devices along B (when it divides).
 
     ctjax runs XLA with one intra-op thread (``ctjax/_config.py``: it avoids a jaxlib
-    LAPACK deadlock), so a batch uses several cores only as several CPU devices; the
-    batched functions are unchanged, XLA partitions them along the batch."""
+    LAPACK deadlock), so a batch uses several cores only as several CPU devices.  Each
+    device runs ``fn`` on its own rows (``shard_map``), so ctjax's in-graph chunking of
+    large batches (``ctjax.fast.CHUNK``) acts per device; under plain sharding
+    propagation the partitioner does not keep the chunk loop local."""
     devs = jax.devices()
     if len(devs) == 1 or arrays[0].shape[0] % len(devs):
-        return arrays
-    sharding = NamedSharding(Mesh(np.array(devs), ("batch",)), PartitionSpec("batch"))
-    return tuple(jax.device_put(a, sharding) for a in arrays)
+        return fn, arrays
+    mesh = Mesh(np.array(devs), ("batch",))
+    sharding = NamedSharding(mesh, PartitionSpec("batch"))
+    split = jax.shard_map(fn, mesh=mesh, in_specs=PartitionSpec("batch"),
+                          out_specs=PartitionSpec("batch"), check_vma=False)
+    return split, tuple(jax.device_put(a, sharding) for a in arrays)
 
 
 # ------------------------------------------------------------------ states
@@ -140,9 +147,9 @@ def bench_ctjax(params, cfg, out):
         if B is None:
             fd_us[key] = None
             continue
-        qb, vb, eb = _rows(Q[:B], XAD[:B], EFF[:B])
-        fb, comp[f"fd_b{label}"] = _compile(fast.forward_dynamics_batch, params, qb, vb, eb)
-        fd_us[key] = 1e6 * _median_time(lambda fb=fb, a=(qb, vb, eb): fb(params, *a), cfg["repeats"]) / B
+        fn, (qb, vb, eb) = _rows(partial(fast.forward_dynamics_batch, params), Q[:B], XAD[:B], EFF[:B])
+        fb, comp[f"fd_b{label}"] = _compile(fn, qb, vb, eb)
+        fd_us[key] = 1e6 * _median_time(lambda fb=fb, a=(qb, vb, eb): fb(*a), cfg["repeats"]) / B
     # accuracy beside the speed: the fast path against the reference at one state
     ref = jax.jit(ctjax.forward_dynamics)(params, q, xad, eff)
     out["fd_max_abs_diff_vs_reference"] = float(jnp.max(jnp.abs(ref - f1(params, q, xad, eff))))
@@ -152,9 +159,9 @@ def bench_ctjax(params, cfg, out):
     X = jnp.concatenate([Q[:B, 18:], XAD[:B]], 1)
     XP = Q[:B, :18]
     dt = 1e-3
-    xs, xps, us = _rows(X, XP, EFF[:B])
-    st, comp[f"rk4_b{B}"] = _compile(lambda x, xp, u: fast.rk4_step_batch(params, x, xp, u, u, dt),
-                                     xs, xps, us)
+    fn, (xs, xps, us) = _rows(lambda x, xp, u: fast.rk4_step_batch(params, x, xp, u, u, dt),
+                              X, XP, EFF[:B])
+    st, comp[f"rk4_b{B}"] = _compile(fn, xs, xps, us)
     rk_us[f"ctjax_b{B}"] = 1e6 * _median_time(lambda: st(xs, xps, us), cfg["repeats"]) / B
     if B != 1024:
         rk_us["ctjax_b1024"] = None
@@ -165,9 +172,10 @@ def bench_ctjax(params, cfg, out):
 
     # (c) inverse dynamics, batched (accelerations: reuse the efforts array as Ẍa)
     B = cfg["id_batch"]
-    qb, vb, ab = _rows(Q[:B], XAD[:B], EFF[:B] * 0.1)
-    idb, comp[f"id_b{B}"] = _compile(fast.inverse_dynamics_batch, params, qb, vb, ab)
-    id_us[f"ctjax_b{B}"] = 1e6 * _median_time(lambda: idb(params, qb, vb, ab), cfg["repeats"]) / B
+    fn, (qb, vb, ab) = _rows(partial(fast.inverse_dynamics_batch, params), Q[:B], XAD[:B],
+                             EFF[:B] * 0.1)
+    idb, comp[f"id_b{B}"] = _compile(fn, qb, vb, ab)
+    id_us[f"ctjax_b{B}"] = 1e6 * _median_time(lambda: idb(qb, vb, ab), cfg["repeats"]) / B
 
     # (d) gradient of a rollout loss / the rollout
     T = cfg["rollout_steps"]

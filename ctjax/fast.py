@@ -506,7 +506,8 @@ def _barrier(x):
     """
     leaves = jax.tree.leaves(x)
     pred = _all_finite(lax.stop_gradient(leaves[0]))
-    return jax.lax.cond(pred, lambda y: y, lax.optimization_barrier, x)
+    # one barrier per leaf: a joint one would mark every output as varying under shard_map
+    return jax.lax.cond(pred, lambda y: y, lambda y: jax.tree.map(lax.optimization_barrier, y), x)
 
 
 def _state(params: Params, q: jax.Array) -> _State:
