@@ -92,6 +92,8 @@ def test_batch_equals_one_at_a_time(params, jax_solution, goal, init):
         assert abs(float(rb.cost[k]) - float(r.cost)) <= 1e-8 * float(r.cost)
 
 
+# compiles the Newton phase (reverse-mode curvature): ~3 min idle, past the 6 min default under load
+@pytest.mark.timeout(900)
 def test_exact_hessian_reaches_the_same_optimum_sooner(params, goal, init, jax_solution):
     """``hessian="exact"`` (Newton once the violation is below ``exact_below``) from the
     same start: the same minimiser, in fewer trial points than Gauss–Newton, whose
