@@ -649,10 +649,13 @@ CHUNK = 256
 def _in_chunks(core, *cols):
     """``core(*cols)`` for batch-last arrays (…, B), evaluated ``CHUNK`` columns at a time.
 
-    Chunk ``i`` holds columns ``i, i + k, i + 2k, …`` (``k`` chunks): a batch split
-    contiguously over devices then splits each chunk the same way, so the loop over
-    chunks stays local to every device.  The last columns are padded by repeating the
-    final one (a valid state), and cut off again.  Outputs: any pytree of (…, B) arrays.
+    Chunk ``i`` holds columns ``i, i + k, i + 2k, …`` (``k`` chunks).  That layout was
+    meant to keep the chunk loop local when a batch is sharded contiguously over
+    devices, but XLA's sharding propagation does not keep it so (measured: batch 1024
+    twice as slow); split a batch over devices with ``shard_map`` instead, as
+    ``benchmarks/run.py`` does, so that each device chunks its own rows.  The last
+    columns are padded by repeating the final one (a valid state), and cut off again.
+    Outputs: any pytree of (…, B) arrays.
     """
     B = cols[0].shape[-1]
     if B < 2 * CHUNK:
