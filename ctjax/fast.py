@@ -383,13 +383,15 @@ def _passive_rates(params: Params, g: _Geo, fac: _Factors, dbeta, db, e_lo, e_up
     """
     # lower half: tip(Ld) − A, unknowns v_P, ω_P, ȧd
     k_lo = _add(_mul(dbeta, _cross(g.ez, g.lo.r)), _mul(db, g.ez), e_lo)
-    vP, wP = _twist(_lu_solve(fac.lo, [-c for c in _project(g.lo, k_lo)]))
+    # barriers after each solve: otherwise XLA recomputes the whole substitution in each of
+    # its consumers (the profile: the six columns of N cost half of the forward dynamics)
+    vP, wP = _barrier(_twist(_lu_solve(fac.lo, [-c for c in _project(g.lo, k_lo)])), g.lo.r[0])
     tip = _add(k_lo, _expand(vP), _cross(_expand(wP), g.lo.r))
     dad = _dot(g.lo.x, tip) / params.l_d       # tip moves by −l_d x ȧd
     # upper half: tip(Lu) − C, unknowns v_Q, ω_Q, ȧu (P's twist now known)
     k_up = _add(_expand(vP), _cross(_expand(wP), g.up.r), _mul(dbeta, _cross(g.ez, g.up.r)),
                 _mul(db, g.ez), e_up)
-    vQ, wQ = _twist(_lu_solve(fac.up, _project(g.up, k_up)))
+    vQ, wQ = _barrier(_twist(_lu_solve(fac.up, _project(g.up, k_up))), g.up.r[0])
     dau = _dot(g.up.x, _sub(k_up, _add(_expand(vQ), _cross(_expand(wQ), g.s)))) / params.l_u
     return (vQ, wQ, vP, wP, dau, dad, dbeta, db)
 
@@ -487,7 +489,7 @@ def _all_finite_vmap(axis_size, in_batched, a):
     return jnp.all(jnp.isfinite(a)), False
 
 
-def _barrier(x):
+def _barrier(x, pred_of=None):
     """Materialise ``x`` (a fusion boundary); values and derivatives are ``x``'s.
 
     XLA:CPU fuses cheap element-wise producers into every consumer and recomputes them
@@ -500,12 +502,15 @@ def _barrier(x):
     select, which fuses again — the vmapped trajectory optimiser then did not compile
     in 6 min).  The other branch is the identity behind an ``optimization_barrier`` (so
     XLA cannot fold the two branches into one), so one failed row does not spoil the
-    others in a batch.  It used to be an element-wise ``where(isfinite(a), a, nan)``,
-    which XLA compiled (and JAX differentiated) for every leaf: the identity cut the
-    forward dynamics' kernels from 713 to 489 and its gradient's compile by a third.
+    others in a batch.  ``pred_of`` (default: the first leaf of ``x``) is the array the
+    predicate reads; it must be a primal value where ``x`` is a tangent (in a JVP rule),
+    since a ``cond`` whose predicate depends on a tangent cannot be transposed.
+
+    It used to be an element-wise ``where(isfinite(a), a, nan)``, which XLA compiled (and
+    JAX differentiated) for every leaf: the identity cut the forward dynamics' kernels
+    from 713 to 489 and its gradient's compile by a third.
     """
-    leaves = jax.tree.leaves(x)
-    pred = _all_finite(lax.stop_gradient(leaves[0]))
+    pred = _all_finite(lax.stop_gradient(jax.tree.leaves(x)[0] if pred_of is None else pred_of))
     # one barrier per leaf: a joint one would mark every output as varying under shard_map
     return jax.lax.cond(pred, lambda y: y, lambda y: jax.tree.map(lax.optimization_barrier, y), x)
 
