@@ -721,54 +721,62 @@ def _split_pose(z):
 
 
 def _newton_lower(params: Params, xa, z):
-    """One Newton iteration's pieces for the lower half, ``z = [P pose (6), ad (3)]``."""
+    """The lower links and loop residual (V3 over legs) at ``z = [P pose (6), ad (3)]``."""
     pP, eP = _split_pose(z)
     RP = _euler_columns(*eP)
     cfg = _Cfg(pP, RP, pP, RP, z[6:9], z[6:9], xa[0:3], xa[3:6])
     g = _geometry(params, cfg)
-    return g, _residuals(params, g)[0]
+    return g.lo, _residuals(params, g)[0]
 
 
 def _newton_upper(params: Params, q_lo, z):
-    """Same for the upper half, ``z = [Q pose (6), au (3)]``, P and ad fixed in ``q_lo``."""
+    """The upper links, platform joints ``s`` and residual at ``z = [Q pose (6), au (3)]``,
+    with P and ad fixed in ``q_lo``."""
     pQ, eQ = _split_pose(z)
     c = _cfg(q_lo)
     cfg = c._replace(pQ=pQ, RQ=_euler_columns(*eQ), au=z[6:9])
     g = _geometry(params, cfg)
-    return g, _residuals(params, g)[1]
+    return (g.up, g.s), _residuals(params, g)[1]
 
 
-def _solve_lower(params, g: _Geo, fac, k):
+def _solve_lower(params, lo: _Leg, k):
     """``v_P, ω_P, ȧd`` with ``k + v_P + ω_P × r − l_d x ȧd = 0`` on every leg."""
-    vP, wP = _twist(_lu_solve(fac, [-c for c in _project(g.lo, k)]))
-    dad = _dot(g.lo.x, _add(k, _expand(vP), _cross(_expand(wP), g.lo.r))) / params.l_d
+    vP, wP = _twist(_lu_solve(_lu(_wrench_rows(lo, lo.r)), [-c for c in _project(lo, k)]))
+    dad = _dot(lo.x, _add(k, _expand(vP), _cross(_expand(wP), lo.r))) / params.l_d
     return vP, wP, dad
 
 
-def _solve_upper(params, g: _Geo, fac, k):
+def _solve_upper(params, up_s, k):
     """``v_Q, ω_Q, ȧu`` with ``k − l_u x ȧu − (v_Q + ω_Q × s) = 0`` on every leg."""
-    vQ, wQ = _twist(_lu_solve(fac, _project(g.up, k)))
-    dau = _dot(g.up.x, _sub(k, _add(_expand(vQ), _cross(_expand(wQ), g.s)))) / params.l_u
+    up, s = up_s
+    vQ, wQ = _twist(_lu_solve(_lu(_wrench_rows(up, s)), _project(up, k)))
+    dau = _dot(up.x, _sub(k, _add(_expand(vQ), _cross(_expand(wQ), s)))) / params.l_u
     return vQ, wQ, dau
 
 
-def _newton(step, residual_of, z0):
-    """Newton with the reference's stopping rule (``ctjax.kinematics._newton``)."""
+def _newton(half, step, z0):
+    """Newton with the reference's stopping rule (``ctjax.kinematics._newton``).
+
+    ``half(z) -> (links, residual V3)`` and ``step(z, links, residual) -> z``.  The loop
+    carries the links at the current iterate, so each iteration builds the geometry
+    once (it used to be built twice: for the residual test, and again for the step).
+    """
 
     def cond(state):
         # per column (the batch is last): iterate while a finite column is unconverged,
         # so a failed (non-finite) row does not stop the others
-        _, r, k = state
+        _, _, r, k = state
+        r = jnp.stack(r)
         r = r.reshape(-1, r.shape[-1])
         active = (jnp.max(jnp.abs(r), axis=0) > NEWTON_TOL) & jnp.all(jnp.isfinite(r), axis=0)
         return (k < _MAX_ITER) & jnp.any(active)
 
     def body(state):
-        z, _, k = state
-        z = step(z)
-        return z, residual_of(z), k + 1
+        z, g, r, k = state
+        z = step(z, g, r)
+        return (z, *half(z), k + 1)
 
-    z, _, k = jax.lax.while_loop(cond, body, (z0, residual_of(z0), jnp.array(0)))
+    z, _, _, k = jax.lax.while_loop(cond, body, (z0, *half(z0), jnp.array(0)))
     return z, k
 
 
@@ -780,27 +788,19 @@ def _update(z, v, w, da):
 def _fk_solve(params: Params, xa, guess):
     q0 = jnp.concatenate([guess, xa])
 
-    def lo_res(z):
-        return jnp.stack(_newton_lower(params, xa, z)[1])
-
-    def lo_step(z):
-        g, r = _newton_lower(params, xa, z)
-        return _update(z, *_solve_lower(params, g, _lu(_wrench_rows(g.lo, g.lo.r)), r))
+    def lo_step(z, lo, r):
+        return _update(z, *_solve_lower(params, lo, r))
 
     z_lo0 = jnp.concatenate([q0[6:12], q0[15:18]])
-    z_lo, k_lo = _newton(lo_step, lo_res, z_lo0)
+    z_lo, k_lo = _newton(partial(_newton_lower, params, xa), lo_step, z_lo0)
     q1 = jnp.concatenate([q0[0:6], z_lo[0:6], q0[12:15], z_lo[6:9], xa])
 
-    def up_res(z):
-        return jnp.stack(_newton_upper(params, q1, z)[1])
-
-    def up_step(z):
-        g, r = _newton_upper(params, q1, z)
+    def up_step(z, up_s, r):
         # residual as the known rate: r − l_u x ȧu − (v_Q + ω_Q × s) = 0 drives r to zero
-        return _update(z, *_solve_upper(params, g, _lu(_wrench_rows(g.up, g.s)), r))
+        return _update(z, *_solve_upper(params, up_s, r))
 
     z_up0 = jnp.concatenate([q1[0:6], q1[12:15]])
-    z_up, k_up = _newton(up_step, up_res, z_up0)
+    z_up, k_up = _newton(partial(_newton_upper, params, q1), up_step, z_up0)
     q = jnp.concatenate([z_up[0:6], q1[6:12], z_up[6:9], q1[15:24]])
     return q, jnp.maximum(k_lo, k_up)
 
