@@ -30,7 +30,10 @@ Why it is fast (what the profile of the reference showed, and what this does ins
   link-angle column ``−l x``) removes the link angles, leaving one 6×6 system per half
   (rows: the Plücker lines ``[h, r × h]``, i.e. the constraint wrenches); the link
   rates then follow leg by leg.  ``J_p`` is block-triangular (lower half, then upper),
-  so the 18×18 LU becomes two 6×6 eliminations with partial pivoting, unrolled.
+  so the 18×18 LU becomes two 6×6 solves, unrolled.  They go through the normal
+  equations (Cholesky of ``KᵀK``), not a pivoted LU: the pivots' data-dependent row
+  swaps were a third of a single call's kernels, and ``K`` (unit lines) is well
+  conditioned over the workspace (8–140), so ``cond²·ε`` stays below 1e-11.
 * ``M̃`` and the bias come from the body velocities along the six columns of ``N``
   (closed-form linear maps of the twist), and one JVP in time of those maps (the
   velocity-product terms ``Ṅ Ẋa``); the 24×24 ``M`` is never formed.  The 6×6 solve
@@ -246,74 +249,44 @@ def loop_residual(params: Params, q: jax.Array) -> jax.Array:
 
 
 # ---------------------------------------------------------- small dense solves
-def _select(m, a, b):
-    """``where(m, a, b)`` as one ``lax.select`` (``jnp.where`` adds a nested jit per call,
-    hundreds of them in an unrolled LU, which slows tracing and compiling)."""
-    a, b = jnp.broadcast_arrays(a, b)
-    return lax.select(jnp.broadcast_to(m, a.shape), a, b)
+def _factor_small(K):
+    """Factor a small square matrix ``K`` (a list of rows of arrays) for solves with ``K``
+    and ``Kᵀ``: ``(K, L)`` with ``L Lᵀ = Kᵀ K`` (Cholesky of the normal matrix).
 
-
-def _lu(K):
-    """LU with partial pivoting of a small matrix given as a list of rows of arrays.
-
-    Unrolled: pivoting is a sequence of masked row swaps, so everything stays
-    element-wise (no LAPACK call, vectorises over a vmapped batch).  Returns
-    ``(LU, swaps)`` in LAPACK's packed convention.
+    No pivoting, so no data-dependent row swaps: the unrolled LU with partial pivoting
+    that this replaces was a masked swap per candidate row, a third of a single call's
+    kernels and a quarter of an RK4 step's compile time.  The price is accuracy
+    ``cond(K)²·ε`` instead of ``cond(K)·ε``; ``K`` here (the constraint wrenches, unit
+    lines) has condition numbers 8–140 at random workspace states (4096 drawn,
+    ``Params.paper()``), i.e. below 1e-11 relative, and only near a singular pose
+    (where every solve is ill-conditioned) does the difference show.  Everything stays
+    element-wise over the batch (no LAPACK call).
     """
     n = len(K)
-    A = [list(row) for row in K]
-    swaps = []
-    for k in range(n):
-        for j in range(k + 1, n):
-            m = lax.abs(A[j][k]) > lax.abs(A[k][k])
-            A[k], A[j] = ([_select(m, a, c) for a, c in zip(A[j], A[k], strict=True)],
-                          [_select(m, c, a) for a, c in zip(A[j], A[k], strict=True)])
-            swaps.append((k, j, m))
-        inv = 1.0 / A[k][k]
-        for j in range(k + 1, n):
-            f = A[j][k] * inv
-            A[j][k] = f
-            for c in range(k + 1, n):
-                A[j][c] = A[j][c] - f * A[k][c]
-    return A, swaps
-
-
-def _lu_solve(fac, b):
-    """Solve ``K x = b`` (b a list of arrays, any broadcastable shapes)."""
-    A, swaps = fac
-    n = len(A)
-    b = list(b)
-    for k, j, m in swaps:
-        b[k], b[j] = _select(m, b[j], b[k]), _select(m, b[k], b[j])
+    G = [[None] * n for _ in range(n)]
     for i in range(n):
-        for c in range(i):
-            b[i] = b[i] - A[i][c] * b[c]
-    for i in reversed(range(n)):
-        for c in range(i + 1, n):
-            b[i] = b[i] - A[i][c] * b[c]
-        b[i] = b[i] / A[i][i]
-    return b
+        for j in range(i, n):
+            G[i][j] = G[j][i] = sum(K[r][i] * K[r][j] for r in range(n))
+    return K, _cholesky(G)
 
 
-def _lu_solve_t(fac, b):
-    """Solve ``Kᵀ x = b``: ``Kᵀ = Uᵀ Lᵀ P``."""
-    A, swaps = fac
-    n = len(A)
-    b = list(b)
-    for i in range(n):
-        for c in range(i):
-            b[i] = b[i] - A[c][i] * b[c]
-        b[i] = b[i] / A[i][i]
-    for i in reversed(range(n)):
-        for c in range(i + 1, n):
-            b[i] = b[i] - A[c][i] * b[c]
-    for k, j, m in reversed(swaps):
-        b[k], b[j] = _select(m, b[j], b[k]), _select(m, b[k], b[j])
-    return b
+def _solve(fac, b):
+    """Solve ``K x = b`` (b a list of arrays, any broadcastable shapes): ``KᵀK x = Kᵀ b``."""
+    K, L = fac
+    n = len(K)
+    return _cholesky_apply(L, [sum(K[r][i] * b[r] for r in range(n)) for i in range(n)])
 
 
-def _cholesky_solve(M, b):
-    """Solve ``M x = b`` for a small symmetric positive definite M (list of rows)."""
+def _solve_t(fac, b):
+    """Solve ``Kᵀ x = b``: ``x = K (KᵀK)⁻¹ b``."""
+    K, L = fac
+    n = len(K)
+    y = _cholesky_apply(L, list(b))
+    return [sum(K[r][j] * y[j] for j in range(n)) for r in range(n)]
+
+
+def _cholesky(M):
+    """Lower Cholesky factor (list of rows) of a small symmetric positive definite M."""
     n = len(M)
     L = [[None] * n for _ in range(n)]
     for j in range(n):
@@ -322,12 +295,23 @@ def _cholesky_solve(M, b):
         inv = 1.0 / L[j][j]
         for i in range(j + 1, n):
             L[i][j] = (M[i][j] - sum(L[i][k] * L[j][k] for k in range(j))) * inv
+    return L
+
+
+def _cholesky_apply(L, b):
+    """Solve ``L Lᵀ x = b``."""
+    n = len(L)
     y = list(b)
     for i in range(n):
         y[i] = (y[i] - sum(L[i][k] * y[k] for k in range(i))) / L[i][i]
     for i in reversed(range(n)):
         y[i] = (y[i] - sum(L[k][i] * y[k] for k in range(i + 1, n))) / L[i][i]
     return y
+
+
+def _cholesky_solve(M, b):
+    """Solve ``M x = b`` for a small symmetric positive definite M (list of rows)."""
+    return _cholesky_apply(_cholesky(M), b)
 
 
 # ----------------------------------------------------- loop-closure velocity
@@ -371,7 +355,7 @@ class _Factors(NamedTuple):
 
 
 def _factor(g: _Geo) -> _Factors:
-    return _Factors(_lu(_wrench_rows(g.lo, g.lo.r)), _lu(_wrench_rows(g.up, g.s)))
+    return _Factors(_factor_small(_wrench_rows(g.lo, g.lo.r)), _factor_small(_wrench_rows(g.up, g.s)))
 
 
 def _passive_rates(params: Params, g: _Geo, fac: _Factors, dbeta, db, e_lo, e_up):
@@ -385,13 +369,13 @@ def _passive_rates(params: Params, g: _Geo, fac: _Factors, dbeta, db, e_lo, e_up
     k_lo = _add(_mul(dbeta, _cross(g.ez, g.lo.r)), _mul(db, g.ez), e_lo)
     # barriers after each solve: otherwise XLA recomputes the whole substitution in each of
     # its consumers (the profile: the six columns of N cost half of the forward dynamics)
-    vP, wP = _barrier(_twist(_lu_solve(fac.lo, [-c for c in _project(g.lo, k_lo)])), g.lo.r[0])
+    vP, wP = _barrier(_twist(_solve(fac.lo, [-c for c in _project(g.lo, k_lo)])), g.lo.r[0])
     tip = _add(k_lo, _expand(vP), _cross(_expand(wP), g.lo.r))
     dad = _dot(g.lo.x, tip) / params.l_d       # tip moves by −l_d x ȧd
     # upper half: tip(Lu) − C, unknowns v_Q, ω_Q, ȧu (P's twist now known)
     k_up = _add(_expand(vP), _cross(_expand(wP), g.up.r), _mul(dbeta, _cross(g.ez, g.up.r)),
                 _mul(db, g.ez), e_up)
-    vQ, wQ = _barrier(_twist(_lu_solve(fac.up, _project(g.up, k_up))), g.up.r[0])
+    vQ, wQ = _barrier(_twist(_solve(fac.up, _project(g.up, k_up))), g.up.r[0])
     dau = _dot(g.up.x, _sub(k_up, _add(_expand(vQ), _cross(_expand(wQ), g.s)))) / params.l_u
     return (vQ, wQ, vP, wP, dau, dad, dbeta, db)
 
@@ -522,12 +506,7 @@ def _state(params: Params, q: jax.Array) -> _State:
 
 
 def _barrier_factors(fac: _Factors) -> _Factors:
-    def one(f):
-        A, swaps = f
-        A, masks = _barrier((A, [m for _, _, m in swaps]))
-        return A, [(k, j, m) for (k, j, _), m in zip(swaps, masks, strict=True)]
-
-    return _Factors(one(fac.lo), one(fac.up))
+    return _Factors(_barrier(fac.lo), _barrier(fac.up))
 
 
 def _zero_legs():
@@ -741,7 +720,7 @@ def _newton_upper(params: Params, q_lo, z):
 
 def _solve_lower(params, lo: _Leg, k):
     """``v_P, ω_P, ȧd`` with ``k + v_P + ω_P × r − l_d x ȧd = 0`` on every leg."""
-    vP, wP = _twist(_lu_solve(_lu(_wrench_rows(lo, lo.r)), [-c for c in _project(lo, k)]))
+    vP, wP = _twist(_solve(_factor_small(_wrench_rows(lo, lo.r)), [-c for c in _project(lo, k)]))
     dad = _dot(lo.x, _add(k, _expand(vP), _cross(_expand(wP), lo.r))) / params.l_d
     return vP, wP, dad
 
@@ -749,7 +728,7 @@ def _solve_lower(params, lo: _Leg, k):
 def _solve_upper(params, up_s, k):
     """``v_Q, ω_Q, ȧu`` with ``k − l_u x ȧu − (v_Q + ω_Q × s) = 0`` on every leg."""
     up, s = up_s
-    vQ, wQ = _twist(_lu_solve(_lu(_wrench_rows(up, s)), _project(up, k)))
+    vQ, wQ = _twist(_solve(_factor_small(_wrench_rows(up, s)), _project(up, k)))
     dau = _dot(up.x, _sub(k, _add(_expand(vQ), _cross(_expand(wQ), s)))) / params.l_u
     return vQ, wQ, dau
 
@@ -963,7 +942,7 @@ def _inverse_dynamics(params: Params, q, xad, xadd):
     hQv, hQw, hPv, hPw, h_au, h_ad, h_beta, h_b = h
 
     def mu_nu(fac, leg, rhs):
-        sol = _lu_solve_t(fac, list(rhs[0]) + list(rhs[1]))
+        sol = _solve_t(fac, list(rhs[0]) + list(rhs[1]))
         mu, nu = jnp.stack(sol[0::2]), jnp.stack(sol[1::2])  # per leg: along z, along y
         return _add(_mul(mu, leg.z), _mul(nu, leg.y))
 
