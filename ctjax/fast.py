@@ -32,8 +32,9 @@ Why it is fast (what the profile of the reference showed, and what this does ins
   rates then follow leg by leg.  ``J_p`` is block-triangular (lower half, then upper),
   so the 18×18 LU becomes two 6×6 solves, unrolled.  They go through the normal
   equations (Cholesky of ``KᵀK``), not a pivoted LU: the pivots' data-dependent row
-  swaps were a third of a single call's kernels, and ``K`` (unit lines) is well
-  conditioned over the workspace (8–140), so ``cond²·ε`` stays below 1e-11.
+  swaps were a third of a single call's kernels, and ``K`` (unit lines, angular columns
+  scaled by a lever arm) is well conditioned over the workspace (at most 60), so
+  ``cond²·ε`` stays near 1e-12.
 * ``M̃`` and the bias come from the body velocities along the six columns of ``N``
   (closed-form linear maps of the twist), and one JVP in time of those maps (the
   velocity-product terms ``Ṅ Ẋa``); the 24×24 ``M`` is never formed.  The 6×6 solve
@@ -257,9 +258,10 @@ def _factor_small(K):
     that this replaces was a masked swap per candidate row, a third of a single call's
     kernels and a quarter of an RK4 step's compile time.  The price is accuracy
     ``cond(K)²·ε`` instead of ``cond(K)·ε``; ``K`` here (the constraint wrenches, unit
-    lines) has condition numbers 8–140 at random workspace states (4096 drawn,
-    ``Params.paper()``), i.e. below 1e-11 relative, and only near a singular pose
-    (where every solve is ill-conditioned) does the difference show.  Everything stays
+    lines, angular columns scaled by :data:`_ARM`) has condition numbers of at most 60
+    at random workspace states (4096 drawn, ``Params.paper()``), i.e. about 1e-12
+    relative, and only near a singular pose (where every solve is ill-conditioned)
+    does the difference show.  Everything stays
     element-wise over the batch (no LAPACK call).
     """
     n = len(K)
@@ -315,19 +317,27 @@ def _cholesky_solve(M, b):
 
 
 # ----------------------------------------------------- loop-closure velocity
+# Length (m) that scales the angular columns of the 6×6 systems: the unknowns are
+# ``[v, ARM ω]``, so that both column blocks are of order one (lever arms here are
+# 0.2–0.3 m).  Only conditioning changes: over 4096 random workspace states the
+# condition number's maximum falls from 78 / 138 (lower / upper half) to 59 / 41.
+_ARM = 0.25
+
+
 def _wrench_rows(leg: _Leg, arm):
-    """Rows ``[h, arm × h]`` for ``h`` = hinge axis z and link axis y of each leg.
+    """Rows ``[h, (arm × h) / ARM]`` for ``h`` = hinge axis z and link axis y of each leg.
 
     ``h · (v + ω × arm) = [h, arm × h] · [v, ω]``; both ``h`` are orthogonal to the
     link-angle column ``−l x`` of the leg's 3 equations, so these 6 rows (2 per leg)
     carry the whole constraint on the twist.  Row order: leg 1 z, leg 1 y, leg 2 z, …
+    The unknowns are ``[v, ARM ω]`` (:data:`_ARM`; :func:`_twist` undoes the scale).
     """
     rows = []
     for i in range(3):
         for h in (leg.z, leg.y):
             hi = tuple(c[i] for c in h)
             ai = tuple(c[i] for c in arm)
-            rows.append(list(hi) + list(_cross(ai, hi)))
+            rows.append(list(hi) + [c / _ARM for c in _cross(ai, hi)])
     return rows
 
 
@@ -341,7 +351,8 @@ def _project(leg: _Leg, w):
 
 
 def _twist(sol):
-    return (tuple(sol[0:3]), tuple(sol[3:6]))
+    """``(v, ω)`` from the solution ``[v, ARM ω]`` of a :func:`_wrench_rows` system."""
+    return (tuple(sol[0:3]), tuple(c / _ARM for c in sol[3:6]))
 
 
 def _expand(v):
@@ -942,7 +953,8 @@ def _inverse_dynamics(params: Params, q, xad, xadd):
     hQv, hQw, hPv, hPw, h_au, h_ad, h_beta, h_b = h
 
     def mu_nu(fac, leg, rhs):
-        sol = _solve_t(fac, list(rhs[0]) + list(rhs[1]))
+        # Kᵀ λ = (f, m) for K's columns scaled as in _wrench_rows: moments scale too
+        sol = _solve_t(fac, list(rhs[0]) + [c / _ARM for c in rhs[1]])
         mu, nu = jnp.stack(sol[0::2]), jnp.stack(sol[1::2])  # per leg: along z, along y
         return _add(_mul(mu, leg.z), _mul(nu, leg.y))
 

@@ -244,3 +244,32 @@ def test_large_batches_run_in_chunks_equal_to_unchunked(params, states):
     ok[n - 2] = False
     assert np.asarray(sol.converged).tolist() == ok.tolist()
     _close(np.asarray(sol.q)[ok], np.asarray(ref.q)[idx][ok], TOL_Q, "q, chunked vs unchunked")
+
+
+# The structured solves use the normal equations (accuracy cond(K)²·ε): against LAPACK's
+# pivoted LU on the same K, at random workspace states where cond(K) ≤ 60 (the module's
+# claim, checked here too) → relative differences ≲ 60² · 1e-16 · small factor.
+COND_MAX = 60.0
+RTOL_SOLVE = 1e-11
+
+
+def test_structured_solves_match_dense_solves(params):
+    rng = np.random.default_rng(11)
+    n = 256
+    xa = np.concatenate([rng.uniform(-0.25, 0.25, (n, 3)), rng.uniform(0.31, 0.41, (n, 3))], 1)
+    home = np.asarray(ctjax.home_configuration(params, 0.35)[:18])
+    sol = jax.jit(fast.forward_kinematics_batch)(params, jnp.asarray(xa), jnp.tile(home, (n, 1)))
+    q = np.asarray(sol.q)[np.asarray(sol.converged)]
+    assert len(q) > n // 2
+    g = fast._geometry(params, fast._cfg(jnp.asarray(q.T)))
+    for rows in (fast._wrench_rows(g.lo, g.lo.r), fast._wrench_rows(g.up, g.s)):
+        K = np.moveaxis(np.stack([np.stack(np.broadcast_arrays(*[np.asarray(x) for x in r]))
+                                  for r in rows]), -1, 0)          # (states, 6, 6)
+        assert float(np.max(np.linalg.cond(K))) < COND_MAX
+        b = rng.normal(size=(len(q), 6))
+        fac = fast._factor_small(rows)
+        x = np.stack(fast._solve(fac, list(jnp.asarray(b.T))), 1)
+        xt = np.stack(fast._solve_t(fac, list(jnp.asarray(b.T))), 1)
+        _close(x, np.linalg.solve(K, b[..., None])[..., 0], RTOL_SOLVE, "K x = b")
+        _close(xt, np.linalg.solve(np.swapaxes(K, 1, 2), b[..., None])[..., 0], RTOL_SOLVE,
+               "Kᵀ x = b")
