@@ -32,8 +32,8 @@ Why it is fast (what the profile of the reference showed, and what this does ins
   rates then follow leg by leg.  ``J_p`` is block-triangular (lower half, then upper),
   so the 18×18 LU becomes two 6×6 solves, unrolled.  They go through the normal
   equations (Cholesky of ``KᵀK``), not a pivoted LU: the pivots' data-dependent row
-  swaps were a third of a single call's kernels, and ``K`` (unit lines, angular columns
-  scaled by a lever arm) is well conditioned over the workspace (at most 60), so
+  swaps were a third of a single call's kernels, and ``K`` (unit lines, its columns
+  scaled to unit length) is well conditioned over the workspace (at most 55), so
   ``cond²·ε`` stays near 1e-12.
 * ``M̃`` and the bias come from the body velocities along the six columns of ``N``
   (closed-form linear maps of the twist), and one JVP in time of those maps (the
@@ -252,39 +252,42 @@ def loop_residual(params: Params, q: jax.Array) -> jax.Array:
 # ---------------------------------------------------------- small dense solves
 def _factor_small(K):
     """Factor a small square matrix ``K`` (a list of rows of arrays) for solves with ``K``
-    and ``Kᵀ``: ``(K, L)`` with ``L Lᵀ = Kᵀ K`` (Cholesky of the normal matrix).
+    and ``Kᵀ``: ``(K, d, L)`` with ``L Lᵀ = D Kᵀ K D``, ``D = diag(d)`` scaling every column
+    of ``K`` to unit length (Cholesky of the equilibrated normal matrix).
 
     No pivoting, so no data-dependent row swaps: the unrolled LU with partial pivoting
     that this replaces was a masked swap per candidate row, a third of a single call's
     kernels and a quarter of an RK4 step's compile time.  The price is accuracy
-    ``cond(K)²·ε`` instead of ``cond(K)·ε``; ``K`` here (the constraint wrenches, unit
-    lines, angular columns scaled by :data:`_ARM`) has condition numbers of at most 60
-    at random workspace states (4096 drawn, ``Params.paper()``), i.e. about 1e-12
-    relative, and only near a singular pose (where every solve is ill-conditioned)
-    does the difference show.  Everything stays
-    element-wise over the batch (no LAPACK call).
+    ``cond(K D)²·ε`` instead of ``cond(K)·ε``.  For the constraint wrenches here (unit
+    lines: the angular columns are 0.2–0.3 m lever arms), the column scaling takes the
+    largest condition number over 4096 random workspace states (``Params.paper()``)
+    from 78 / 138 (lower / upper half) to 55 / 33, i.e. about 1e-12 relative; only
+    near a singular pose (where every solve is ill-conditioned) does the difference
+    show.  Everything stays element-wise over the batch (no LAPACK call).
     """
     n = len(K)
     G = [[None] * n for _ in range(n)]
     for i in range(n):
         for j in range(i, n):
             G[i][j] = G[j][i] = sum(K[r][i] * K[r][j] for r in range(n))
-    return K, _cholesky(G)
+    d = [lax.rsqrt(G[i][i]) for i in range(n)]
+    return K, d, _cholesky([[d[i] * G[i][j] * d[j] for j in range(n)] for i in range(n)])
 
 
 def _solve(fac, b):
     """Solve ``K x = b`` (b a list of arrays, any broadcastable shapes): ``KᵀK x = Kᵀ b``."""
-    K, L = fac
+    K, d, L = fac
     n = len(K)
-    return _cholesky_apply(L, [sum(K[r][i] * b[r] for r in range(n)) for i in range(n)])
+    y = _cholesky_apply(L, [d[i] * sum(K[r][i] * b[r] for r in range(n)) for i in range(n)])
+    return [d[i] * y[i] for i in range(n)]
 
 
 def _solve_t(fac, b):
     """Solve ``Kᵀ x = b``: ``x = K (KᵀK)⁻¹ b``."""
-    K, L = fac
+    K, d, L = fac
     n = len(K)
-    y = _cholesky_apply(L, list(b))
-    return [sum(K[r][j] * y[j] for j in range(n)) for r in range(n)]
+    y = _cholesky_apply(L, [d[i] * b[i] for i in range(n)])
+    return [sum(K[r][j] * (d[j] * y[j]) for j in range(n)) for r in range(n)]
 
 
 def _cholesky(M):
@@ -317,27 +320,19 @@ def _cholesky_solve(M, b):
 
 
 # ----------------------------------------------------- loop-closure velocity
-# Length (m) that scales the angular columns of the 6×6 systems: the unknowns are
-# ``[v, ARM ω]``, so that both column blocks are of order one (lever arms here are
-# 0.2–0.3 m).  Only conditioning changes: over 4096 random workspace states the
-# condition number's maximum falls from 78 / 138 (lower / upper half) to 59 / 41.
-_ARM = 0.25
-
-
 def _wrench_rows(leg: _Leg, arm):
-    """Rows ``[h, (arm × h) / ARM]`` for ``h`` = hinge axis z and link axis y of each leg.
+    """Rows ``[h, arm × h]`` for ``h`` = hinge axis z and link axis y of each leg.
 
     ``h · (v + ω × arm) = [h, arm × h] · [v, ω]``; both ``h`` are orthogonal to the
     link-angle column ``−l x`` of the leg's 3 equations, so these 6 rows (2 per leg)
     carry the whole constraint on the twist.  Row order: leg 1 z, leg 1 y, leg 2 z, …
-    The unknowns are ``[v, ARM ω]`` (:data:`_ARM`; :func:`_twist` undoes the scale).
     """
     rows = []
     for i in range(3):
         for h in (leg.z, leg.y):
             hi = tuple(c[i] for c in h)
             ai = tuple(c[i] for c in arm)
-            rows.append(list(hi) + [c / _ARM for c in _cross(ai, hi)])
+            rows.append(list(hi) + list(_cross(ai, hi)))
     return rows
 
 
@@ -351,8 +346,7 @@ def _project(leg: _Leg, w):
 
 
 def _twist(sol):
-    """``(v, ω)`` from the solution ``[v, ARM ω]`` of a :func:`_wrench_rows` system."""
-    return (tuple(sol[0:3]), tuple(c / _ARM for c in sol[3:6]))
+    return (tuple(sol[0:3]), tuple(sol[3:6]))
 
 
 def _expand(v):
@@ -953,8 +947,7 @@ def _inverse_dynamics(params: Params, q, xad, xadd):
     hQv, hQw, hPv, hPw, h_au, h_ad, h_beta, h_b = h
 
     def mu_nu(fac, leg, rhs):
-        # Kᵀ λ = (f, m) for K's columns scaled as in _wrench_rows: moments scale too
-        sol = _solve_t(fac, list(rhs[0]) + [c / _ARM for c in rhs[1]])
+        sol = _solve_t(fac, list(rhs[0]) + list(rhs[1]))
         mu, nu = jnp.stack(sol[0::2]), jnp.stack(sol[1::2])  # per leg: along z, along y
         return _add(_mul(mu, leg.z), _mul(nu, leg.y))
 

@@ -246,9 +246,10 @@ def test_large_batches_run_in_chunks_equal_to_unchunked(params, states):
     _close(np.asarray(sol.q)[ok], np.asarray(ref.q)[idx][ok], TOL_Q, "q, chunked vs unchunked")
 
 
-# The structured solves use the normal equations (accuracy cond(K)²·ε): against LAPACK's
-# pivoted LU on the same K, at random workspace states where cond(K) ≤ 60 (the module's
-# claim, checked here too) → relative differences ≲ 60² · 1e-16 · small factor.
+# The structured solves use the normal equations of K with unit-length columns (accuracy
+# cond(K D)²·ε): against LAPACK's pivoted LU on the same K, at random workspace states
+# where cond(K D) ≤ 60 (the module's claim, checked here too) → relative differences
+# ≲ 60² · 1e-16 · small factor.
 COND_MAX = 60.0
 RTOL_SOLVE = 1e-11
 
@@ -265,7 +266,8 @@ def test_structured_solves_match_dense_solves(params):
     for rows in (fast._wrench_rows(g.lo, g.lo.r), fast._wrench_rows(g.up, g.s)):
         K = np.moveaxis(np.stack([np.stack(np.broadcast_arrays(*[np.asarray(x) for x in r]))
                                   for r in rows]), -1, 0)          # (states, 6, 6)
-        assert float(np.max(np.linalg.cond(K))) < COND_MAX
+        K_unit = K / np.linalg.norm(K, axis=1, keepdims=True)   # columns of unit length
+        assert float(np.max(np.linalg.cond(K_unit))) < COND_MAX
         b = rng.normal(size=(len(q), 6))
         fac = fast._factor_small(rows)
         x = np.stack(fast._solve(fac, list(jnp.asarray(b.T))), 1)
