@@ -40,6 +40,11 @@ Why it is fast (what the profile of the reference showed, and what this does ins
   velocity-product terms ``Ṅ Ẋa``); the 24×24 ``M`` is never formed.  The 6×6 solve
   with ``M̃`` is an unrolled Cholesky factorisation (``M̃`` is symmetric positive
   definite).
+* Reverse mode: every small solve has a JVP rule in terms of its own factor
+  (``d(K⁻¹b) = K⁻¹(db − dK K⁻¹b)``), so autodiff never linearises a factorisation;
+  and each RK stage is a ``jax.checkpoint``: the backward pass recomputes a stage from
+  its inputs instead of storing some 1500 tiny residual arrays per stage (each one a
+  stack-write kernel).
 * Forward kinematics is Newton's method exactly as in the reference (the same
   iterates: the Jacobian in Euler coordinates is the twist Jacobian times the
   Euler-rate map, inverted in closed form), solved by the structured elimination.
@@ -264,30 +269,61 @@ def _factor_small(K):
     from 78 / 138 (lower / upper half) to 55 / 33, i.e. about 1e-12 relative; only
     near a singular pose (where every solve is ill-conditioned) does the difference
     show.  Everything stays element-wise over the batch (no LAPACK call).
+
+    ``d`` and ``L`` carry no derivatives: :func:`_solve` and :func:`_solve_t`
+    differentiate through ``K`` alone (``d(K⁻¹b) = K⁻¹(db − dK K⁻¹b)``), so autodiff
+    never linearises the factorisation (it was a fifth of a gradient's kernels).
     """
     n = len(K)
+    Ks = lax.stop_gradient(K)
     G = [[None] * n for _ in range(n)]
     for i in range(n):
         for j in range(i, n):
-            G[i][j] = G[j][i] = sum(K[r][i] * K[r][j] for r in range(n))
+            G[i][j] = G[j][i] = sum(Ks[r][i] * Ks[r][j] for r in range(n))
     d = [lax.rsqrt(G[i][i]) for i in range(n)]
     return K, d, _cholesky([[d[i] * G[i][j] * d[j] for j in range(n)] for i in range(n)])
 
 
-def _solve(fac, b):
-    """Solve ``K x = b`` (b a list of arrays, any broadcastable shapes): ``KᵀK x = Kᵀ b``."""
+def _solve_raw(fac, b):
     K, d, L = fac
     n = len(K)
     y = _cholesky_apply(L, [d[i] * sum(K[r][i] * b[r] for r in range(n)) for i in range(n)])
     return [d[i] * y[i] for i in range(n)]
 
 
-def _solve_t(fac, b):
-    """Solve ``Kᵀ x = b``: ``x = K (KᵀK)⁻¹ b``."""
+def _solve_t_raw(fac, b):
     K, d, L = fac
     n = len(K)
     y = _cholesky_apply(L, [d[i] * b[i] for i in range(n)])
     return [sum(K[r][j] * (d[j] * y[j]) for j in range(n)) for r in range(n)]
+
+
+@jax.custom_jvp
+def _solve(fac, b):
+    """Solve ``K x = b`` (b a list of arrays, any broadcastable shapes): ``KᵀK x = Kᵀ b``."""
+    return _solve_raw(fac, b)
+
+
+@_solve.defjvp
+def _solve_jvp(primals, tangents):
+    (fac, b), (dfac, db) = primals, tangents
+    x = _solve_raw(fac, b)
+    n, dK = len(b), dfac[0]
+    return x, _solve_raw(fac, [db[r] - sum(dK[r][c] * x[c] for c in range(n)) for r in range(n)])
+
+
+@jax.custom_jvp
+def _solve_t(fac, b):
+    """Solve ``Kᵀ x = b``: ``x = K (KᵀK)⁻¹ b``."""
+    return _solve_t_raw(fac, b)
+
+
+@_solve_t.defjvp
+def _solve_t_jvp(primals, tangents):
+    (fac, b), (dfac, db) = primals, tangents
+    x = _solve_t_raw(fac, b)
+    n, dK = len(b), dfac[0]
+    return x, _solve_t_raw(fac, [db[c] - sum(dK[r][c] * x[r] for r in range(n)) for c in range(n)])
 
 
 def _cholesky(M):
@@ -314,9 +350,23 @@ def _cholesky_apply(L, b):
     return y
 
 
+@jax.custom_jvp
 def _cholesky_solve(M, b):
-    """Solve ``M x = b`` for a small symmetric positive definite M (list of rows)."""
+    """Solve ``M x = b`` for a small symmetric positive definite M (list of rows).
+
+    Differentiated as ``d(M⁻¹b) = M⁻¹(db − dM M⁻¹b)`` with the same factor: autodiff never
+    linearises the factorisation.
+    """
     return _cholesky_apply(_cholesky(M), b)
+
+
+@_cholesky_solve.defjvp
+def _cholesky_solve_jvp(primals, tangents):
+    (M, b), (dM, db) = primals, tangents
+    L = _cholesky(M)
+    x = _cholesky_apply(L, b)
+    n = len(b)
+    return x, _cholesky_apply(L, [db[i] - sum(dM[i][j] * x[j] for j in range(n)) for i in range(n)])
 
 
 # ----------------------------------------------------- loop-closure velocity
@@ -849,10 +899,21 @@ def forward_kinematics_batch(params: Params, xa: jax.Array, guess: jax.Array
 
 
 # --------------------------------------------------------------- simulation
-def _state_derivative(params: Params, x, efforts, xp_guess):
+def _state_derivative_core(params: Params, x, efforts, xp_guess):
     sol = _forward_kinematics(params, x[:6], xp_guess)
     xadd = _forward_dynamics(params, sol.q, x[6:], efforts)
     return jnp.concatenate([x[6:], xadd]), sol.q[:18], sol.converged
+
+
+# Reverse mode stores nothing of a stage but its inputs, and recomputes the stage (its
+# kinematics solve included) in the backward pass.  Stored, the linearised forward
+# dynamics is about 1500 small residual arrays per stage, each written into the
+# stage loop's and the rollout's stacks (a dynamic-update-slice kernel apiece: half of
+# a rollout gradient's kernels).  Measured on a 100-step rollout (one core, same
+# process): gradient 8.2 -> 3.7 ms per step, its compile 117 -> 45 s; forward mode
+# and plain evaluation are unaffected.  (Saving the solved q instead of recomputing
+# the Newton solve, or also checkpointing the final projection, was no faster.)
+_state_derivative = jax.checkpoint(_state_derivative_core)
 
 
 def _rk4_step(params: Params, x, xp_guess, u0, u1, dt):
