@@ -7,7 +7,8 @@ Usage::
 Measures, on this machine and in this run (issue 6):
 
 (a) reduced forward dynamics (accelerations from a closed state and efforts): one
-    jitted call, and the time per evaluation inside batches of 64, 1024 and 4096;
+    jitted call (``Params`` as an argument, and again with the robot fixed: closed
+    over), and the time per evaluation inside batches of 64, 1024 and 4096;
 (b) one RK4 step including the loop-closure projection (forward kinematics), batched;
 (c) inverse dynamics, batched;
 (d) reverse-mode gradient of a rollout loss (1000 RK4 steps) as a ratio to the rollout
@@ -141,6 +142,12 @@ def bench_ctjax(params, cfg, out):
     f1, comp["fd_single"] = _compile(fast.forward_dynamics, params, q, xad, eff)
     fd_us["ctjax_single"] = 1e6 * _median_time(lambda: f1(params, q, xad, eff),
                                                 cfg["repeats"], cfg["inner_single"])
+    # the same call with the robot fixed (params closed over, constants of the program):
+    # a traced Params is 27 arguments, which the dispatch checks on every call
+    f1c, comp["fd_single_fixed_params"] = _compile(
+        lambda q_, v_, e_: fast.forward_dynamics(params, q_, v_, e_), q, xad, eff)
+    fd_us["ctjax_single_fixed_params"] = 1e6 * _median_time(lambda: f1c(q, xad, eff),
+                                                             cfg["repeats"], cfg["inner_single"])
     for label in (64, 1024, 4096):
         key = f"ctjax_b{label}"
         B = _size(cfg, label)
@@ -353,6 +360,8 @@ def table(out) -> str:
         ("forward dynamics, single call (µs)", fd.get("ctjax_single"),
          f"mj_forward {_fmt(fd.get('mujoco_forward'))}, Pinocchio {_fmt(fd.get('pinocchio'))},"
          f" CasADi {_fmt(fd.get('casadi'))}"),
+        ("forward dynamics, single call, params fixed (closed over) (µs)",
+         fd.get("ctjax_single_fixed_params"), "target ≤ 50 (single call)"),
         ("forward dynamics, per eval in batch 64 (µs)", fd.get("ctjax_b64"), ""),
         ("forward dynamics, per eval in batch 1024 (µs)", fd.get("ctjax_b1024"), ""),
         ("forward dynamics, per eval in batch 4096 (µs)", fd.get("ctjax_b4096"),
