@@ -298,32 +298,30 @@ def _solve_t_raw(fac, b):
     return [sum(K[r][j] * (d[j] * y[j]) for j in range(n)) for r in range(n)]
 
 
-@jax.custom_jvp
+@partial(jax.custom_jvp, nondiff_argnums=(0,))
+def _lin_solve(transpose, fac, b):
+    return (_solve_t_raw if transpose else _solve_raw)(fac, b)
+
+
+@_lin_solve.defjvp
+def _lin_solve_jvp(transpose, primals, tangents):
+    # d(K⁻¹b) = K⁻¹(db − dK x), d(K⁻ᵀb) = K⁻ᵀ(db − dKᵀ x): the same factor, none linearised
+    (fac, b), (dfac, db) = primals, tangents
+    raw = _solve_t_raw if transpose else _solve_raw
+    x = raw(fac, b)
+    n, dK = len(b), dfac[0]
+    dKx = [sum((dK[c][r] if transpose else dK[r][c]) * x[c] for c in range(n)) for r in range(n)]
+    return x, raw(fac, [db[r] - dKx[r] for r in range(n)])
+
+
 def _solve(fac, b):
     """Solve ``K x = b`` (b a list of arrays, any broadcastable shapes): ``KᵀK x = Kᵀ b``."""
-    return _solve_raw(fac, b)
+    return _lin_solve(False, fac, b)
 
 
-@_solve.defjvp
-def _solve_jvp(primals, tangents):
-    (fac, b), (dfac, db) = primals, tangents
-    x = _solve_raw(fac, b)
-    n, dK = len(b), dfac[0]
-    return x, _solve_raw(fac, [db[r] - sum(dK[r][c] * x[c] for c in range(n)) for r in range(n)])
-
-
-@jax.custom_jvp
 def _solve_t(fac, b):
     """Solve ``Kᵀ x = b``: ``x = K (KᵀK)⁻¹ b``."""
-    return _solve_t_raw(fac, b)
-
-
-@_solve_t.defjvp
-def _solve_t_jvp(primals, tangents):
-    (fac, b), (dfac, db) = primals, tangents
-    x = _solve_t_raw(fac, b)
-    n, dK = len(b), dfac[0]
-    return x, _solve_t_raw(fac, [db[c] - sum(dK[r][c] * x[r] for r in range(n)) for c in range(n)])
+    return _lin_solve(True, fac, b)
 
 
 def _cholesky(M):

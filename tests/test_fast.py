@@ -275,3 +275,15 @@ def test_structured_solves_match_dense_solves(params):
         _close(x, np.linalg.solve(K, b[..., None])[..., 0], RTOL_SOLVE, "K x = b")
         _close(xt, np.linalg.solve(np.swapaxes(K, 1, 2), b[..., None])[..., 0], RTOL_SOLVE,
                "Kᵀ x = b")
+        # derivatives (the solves' own JVP rules; the factor carries none): along random
+        # dK, db against d(K⁻¹b) = K⁻¹(db − dK K⁻¹b) computed with LAPACK
+        dK, db = rng.normal(size=K.shape), rng.normal(size=b.shape)
+        dK_rows = [[jnp.asarray(dK[:, r, c]) for c in range(6)] for r in range(6)]
+        KT, dKT = np.swapaxes(K, 1, 2), np.swapaxes(dK, 1, 2)
+        for solve, Km, dKm, name in ((fast._solve, K, dK, "K"), (fast._solve_t, KT, dKT, "Kᵀ")):
+            _, dx = jax.jvp(lambda rows_, b_, s=solve: jnp.stack(s(fast._factor_small(rows_), b_), 1),
+                            ([[jnp.broadcast_to(e, (len(q),)) for e in r] for r in rows],
+                             list(jnp.asarray(b.T))), (dK_rows, list(jnp.asarray(db.T))))
+            x_ref = np.linalg.solve(Km, b[..., None])
+            dx_ref = np.linalg.solve(Km, db[..., None] - dKm @ x_ref)[..., 0]
+            _close(np.asarray(dx), dx_ref, RTOL_SOLVE, f"d({name}⁻¹ b)")
