@@ -943,9 +943,10 @@ def _state_derivative_core(params: Params, x, efforts, xp_guess):
 # dynamics is about 1500 small residual arrays per stage, each written into the
 # stage loop's and the rollout's stacks (a dynamic-update-slice kernel apiece: half of
 # a rollout gradient's kernels).  Measured on a 100-step rollout (one core, same
-# process): gradient 8.2 -> 3.7 ms per step, its compile 117 -> 45 s; forward mode
-# and plain evaluation are unaffected.  (Saving the solved q instead of recomputing
-# the Newton solve, or also checkpointing the final projection, was no faster.)
+# process): gradient 8.2 -> 3.7 ms per step, its compile 117 -> 45 s.  Unaffected:
+# plain evaluation (the same kernels) and forward mode (the optimiser's 24-tangent step
+# Jacobian, within noise).  (Saving the solved q instead of recomputing the Newton
+# solve, or also checkpointing the final projection, was no faster.)
 _state_derivative = jax.checkpoint(_state_derivative_core)
 
 
