@@ -388,8 +388,38 @@ class _Factors(NamedTuple):
     up: tuple
 
 
+def _factor_lower(lo: _Leg):
+    """The lower half's 6×6 system: tips held on the base, arms ``r`` from P."""
+    return _factor_small(_wrench_rows(lo, lo.r))
+
+
+def _factor_upper(up: _Leg, s):
+    """The upper half's 6×6 system: tips on Q's joints, arms ``s`` from Q."""
+    return _factor_small(_wrench_rows(up, s))
+
+
 def _factor(g: _Geo) -> _Factors:
-    return _Factors(_factor_small(_wrench_rows(g.lo, g.lo.r)), _factor_small(_wrench_rows(g.up, g.s)))
+    return _Factors(_factor_lower(g.lo), _factor_upper(g.up, g.s))
+
+
+def _lower_twist(fac, lo: _Leg, k):
+    """``v_P, ω_P`` with ``k + v_P + ω_P × r`` along each lower link's angle column ``x``."""
+    return _twist(_solve(fac, [-c for c in _project(lo, k)]))
+
+
+def _lower_rate(params: Params, lo: _Leg, k, vP, wP):
+    """``ȧd``: each lower tip moves by ``−l_d x ȧd``."""
+    return _dot(lo.x, _add(k, _expand(vP), _cross(_expand(wP), lo.r))) / params.l_d
+
+
+def _upper_twist(fac, up: _Leg, k):
+    """``v_Q, ω_Q`` with ``k − (v_Q + ω_Q × s)`` along each upper link's angle column ``x``."""
+    return _twist(_solve(fac, _project(up, k)))
+
+
+def _upper_rate(params: Params, up: _Leg, s, k, vQ, wQ):
+    """``ȧu``: each upper tip moves by ``−l_u x ȧu`` relative to Q's joint."""
+    return _dot(up.x, _sub(k, _add(_expand(vQ), _cross(_expand(wQ), s)))) / params.l_u
 
 
 def _passive_rates(params: Params, g: _Geo, fac: _Factors, dbeta, db, e_lo, e_up):
@@ -403,14 +433,13 @@ def _passive_rates(params: Params, g: _Geo, fac: _Factors, dbeta, db, e_lo, e_up
     k_lo = _add(_mul(dbeta, _cross(g.ez, g.lo.r)), _mul(db, g.ez), e_lo)
     # barriers after each solve: otherwise XLA recomputes the whole substitution in each of
     # its consumers (the profile: the six columns of N cost half of the forward dynamics)
-    vP, wP = _barrier(_twist(_solve(fac.lo, [-c for c in _project(g.lo, k_lo)])), g.lo.r[0])
-    tip = _add(k_lo, _expand(vP), _cross(_expand(wP), g.lo.r))
-    dad = _dot(g.lo.x, tip) / params.l_d       # tip moves by −l_d x ȧd
+    vP, wP = _barrier(_lower_twist(fac.lo, g.lo, k_lo), g.lo.r[0])
+    dad = _lower_rate(params, g.lo, k_lo, vP, wP)
     # upper half: tip(Lu) − C, unknowns v_Q, ω_Q, ȧu (P's twist now known)
     k_up = _add(_expand(vP), _cross(_expand(wP), g.up.r), _mul(dbeta, _cross(g.ez, g.up.r)),
                 _mul(db, g.ez), e_up)
-    vQ, wQ = _barrier(_twist(_solve(fac.up, _project(g.up, k_up))), g.up.r[0])
-    dau = _dot(g.up.x, _sub(k_up, _add(_expand(vQ), _cross(_expand(wQ), g.s)))) / params.l_u
+    vQ, wQ = _barrier(_upper_twist(fac.up, g.up, k_up), g.up.r[0])
+    dau = _upper_rate(params, g.up, g.s, k_up, vQ, wQ)
     return (vQ, wQ, vP, wP, dau, dad, dbeta, db)
 
 
@@ -652,6 +681,11 @@ def _mass_tangent_times(terms, dterms, x):
     return out
 
 
+def _mass_rows(terms):
+    M = _mass_matrix(terms)
+    return [[M[i, j] for j in range(6)] for i in range(6)]
+
+
 @jax.custom_jvp
 def _mass_solve(terms, rhs):
     """``M̃⁻¹ rhs`` (6 arrays (B,)) by Cholesky; ``terms`` from :func:`_mass_terms`.
@@ -663,11 +697,6 @@ def _mass_solve(terms, rhs):
     dynamics' gradient 17 % faster, a rollout gradient 7 %, compile within noise.
     """
     return _cholesky_apply(_cholesky(_mass_rows(terms)), rhs)
-
-
-def _mass_rows(terms):
-    M = _mass_matrix(terms)
-    return [[M[i, j] for j in range(6)] for i in range(6)]
 
 
 @_mass_solve.defjvp
@@ -808,17 +837,15 @@ def _newton_upper(params: Params, q_lo, z):
 
 def _solve_lower(params, lo: _Leg, k):
     """``v_P, ω_P, ȧd`` with ``k + v_P + ω_P × r − l_d x ȧd = 0`` on every leg."""
-    vP, wP = _twist(_solve(_factor_small(_wrench_rows(lo, lo.r)), [-c for c in _project(lo, k)]))
-    dad = _dot(lo.x, _add(k, _expand(vP), _cross(_expand(wP), lo.r))) / params.l_d
-    return vP, wP, dad
+    vP, wP = _lower_twist(_factor_lower(lo), lo, k)
+    return vP, wP, _lower_rate(params, lo, k, vP, wP)
 
 
 def _solve_upper(params, up_s, k):
     """``v_Q, ω_Q, ȧu`` with ``k − l_u x ȧu − (v_Q + ω_Q × s) = 0`` on every leg."""
     up, s = up_s
-    vQ, wQ = _twist(_solve(_factor_small(_wrench_rows(up, s)), _project(up, k)))
-    dau = _dot(up.x, _sub(k, _add(_expand(vQ), _cross(_expand(wQ), s)))) / params.l_u
-    return vQ, wQ, dau
+    vQ, wQ = _upper_twist(_factor_upper(up, s), up, k)
+    return vQ, wQ, _upper_rate(params, up, s, k, vQ, wQ)
 
 
 def _newton(half, step, z0):
