@@ -145,11 +145,42 @@ def test_forward_dynamics_gradients(params, states):
         _close(a, b, RTOL_GRAD, f"d loss / d {name}")
     for name in ("m_Q", "m_u", "d_CLd", "l_u", "r_p"):
         _close(getattr(g_fast[0], name), getattr(g_ref[0], name), RTOL_GRAD, f"d loss / d {name}")
-    # The fast path solves with the symmetric part of M̃ (Cholesky), the reference with
-    # all of it (LU): the gradients in an inertia agree along symmetric directions.
+    # The fast path uses the inertias' symmetric parts, the reference all of them: the
+    # gradients in an inertia agree along symmetric directions.
     for name in ("I_Q", "I_Lu"):
         a, b = getattr(g_fast[0], name), getattr(g_ref[0], name)
         _close(a + a.T, b + b.T, RTOL_GRAD, f"d loss / d {name} (symmetric part)")
+
+
+# Central differences with step h: truncation ~h²·|f‴| ≈ 1e-10 and round-off
+# ~ε·|f|/h ≈ 1e-10 relative; a wrong or missing term in the rule is O(1).
+FD_STEP, RTOL_CENTRAL = 1e-5, 1e-6
+
+
+def test_forward_dynamics_derivative_rule(params, states):
+    """The implicit rule dẌa = M̃⁻¹(dF̄ − dID) against central differences of the
+    forward dynamics itself, along a line through every input at once: all scalar
+    parameters, a (symmetric) inertia, and a q off the loop-closure manifold."""
+    rng = np.random.default_rng(12)
+    q, xad, eff = states["q"][2], states["xad"][2], states["eff"][2]
+    dq, dv, de = (jnp.asarray(rng.normal(size=n)) for n in (24, 6, 6))
+    A = rng.normal(size=(3, 3))
+
+    def direction(path, a):
+        if jax.tree_util.keystr(path) == ".I_Lu":
+            return jnp.asarray(1e-3 * (A + A.T))
+        return jnp.asarray(0.1 * rng.normal() * a if np.ndim(a) == 0 else np.zeros(np.shape(a)))
+
+    dp = jax.tree_util.tree_map_with_path(direction, params)  # a pytree, not validated
+
+    def at(t):
+        return fast.forward_dynamics(jax.tree.map(lambda a, d: a + t * d, params, dp),
+                                     q + t * dq, xad + t * dv, eff + t * de)
+
+    _, rule = jax.jit(lambda t: jax.jvp(at, (t,), (jnp.ones(()),)))(jnp.zeros(()))
+    f = jax.jit(at)
+    central = (f(FD_STEP) - f(-FD_STEP)) / (2 * FD_STEP)
+    _close(rule, central, RTOL_CENTRAL, "d Ẍa along (params, q off-manifold, Ẋa, F̄)")
 
 
 def test_inverse_dynamics_matches_reference(params, states, fd_batch):
