@@ -706,7 +706,10 @@ def _mass_solve(terms, rhs):
     the columns' body velocities (:func:`_mass_tangent_times`): autodiff neither
     linearises the factorisation nor transposes the (6, 6, 3, B) outer products (they were
     a tenth of a rollout gradient's kernel time).  A/B in one process: the forward
-    dynamics' gradient 17 % faster, a rollout gradient 7 %, compile within noise.
+    dynamics' gradient 17 % faster, a rollout gradient 7 %, compile within noise.  Since
+    :func:`_forward_dynamics` has its own rule (``M̃`` enters first derivatives only as
+    the primal factor), this rule is exercised by second derivatives (the optimiser's
+    exact Hessian).
     """
     return _cholesky_apply(_cholesky(_mass_rows(terms)), rhs)
 
