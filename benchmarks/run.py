@@ -190,13 +190,12 @@ def bench_ctjax(params, cfg, out):
     # falls under gravity), so the rollout is closed-loop: the efforts table holds it
     # against gravity at the first state (inverse dynamics at rest) with a 20 % ripple,
     # plus PD feedback on the actuators (critically damped at 30 rad/s, gains from M̃
-    # there; ctjax.simulation.paper_pd_gains' rule).  Every step stays in the workspace
+    # there: ctjax.simulation.paper_pd_gains).  Every step stays in the workspace
     # (checked below): a trajectory that fails turns NaN, and NaN steps are cheap.
     T = cfg["rollout_steps"]
     x0, xp0 = X[0], XP[0]
     hold, _ = jax.jit(fast.inverse_dynamics)(params, Q[0], jnp.zeros(6), jnp.zeros(6))
-    m_ii = jnp.diag(jax.jit(fast.reduced_model_fast)(params, Q[0], jnp.zeros(6)).M_tilde)
-    kp, kd = m_ii * 30.0**2, 2.0 * 30.0 * m_ii
+    kp, kd = ctjax.simulation.paper_pd_gains(params, 30.0, 1.0, q=Q[0])
     t_tab = jnp.arange(T) * dt
     U = hold[None] * (1.0 + 0.2 * jnp.sin(2 * jnp.pi * t_tab / 0.5))[:, None]
 

@@ -75,7 +75,7 @@ from ctjax.params import Params
 
 __all__ = [
     "forward_kinematics", "forward_dynamics", "reduced_model_fast", "state_derivative",
-    "rk4_step", "inverse_dynamics", "loop_residual",
+    "rk4_step", "inverse_dynamics", "loop_residual", "singularity_measure",
     "forward_kinematics_batch", "forward_dynamics_batch", "rk4_step_batch",
     "inverse_dynamics_batch",
 ]
@@ -278,6 +278,19 @@ def loop_residual(params: Params, q: jax.Array) -> jax.Array:
     """The 18 loop-closure constraints ``f(q)`` (m) at ``q`` (24,), closed form; equals
     :func:`ctjax.geometry.constraint_residual` to round-off."""
     return _loop_residual(params, jnp.asarray(q, dtype=jnp.float64)[:, None])[:, 0]
+
+
+def singularity_measure(params: Params, q: jax.Array) -> jax.Array:
+    """``cond(J_p)`` (2-norm) at ``q`` (24,), as :func:`ctjax.kinematics.singularity_measure`.
+
+    ``J_p = ∂f/∂q_p`` (18, 18) by forward mode through the closed-form residuals
+    (:func:`loop_residual`, equal to the reference's ``f``, so this is the same matrix),
+    then its singular values.  No derivative: it is a status, not a model output.
+    """
+    params, q = lax.stop_gradient((params, jnp.asarray(q, dtype=jnp.float64)))
+    Jp = jax.jacfwd(lambda xp: loop_residual(params, jnp.concatenate([xp, q[18:]])))(q[:18])
+    s = jnp.linalg.svd(Jp, compute_uv=False)
+    return s[0] / s[-1]
 
 
 # ---------------------------------------------------------- small dense solves

@@ -43,7 +43,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from ctjax import fast
 from ctjax._config import ensure_x64
+from ctjax.geometry import constraint_residual
 from ctjax.integrators import carry_init, explicit_rk_stages, linear_inputs, rk4
 from ctjax.kinematics import forward_kinematics, singularity_measure
 from ctjax.params import Params
@@ -52,7 +54,7 @@ from ctjax.virtual_work import forward_dynamics
 __all__ = [
     "state_derivative", "rk4_step",
     "STATUS_OK", "STATUS_SINGULAR", "STATUS_KINEMATICS", "STATUS_NONFINITE",
-    "STATUS_STEP_BUDGET", "STATUS_NAMES", "COND_MAX",
+    "STATUS_STEP_BUDGET", "STATUS_NAMES", "COND_MAX", "DYNAMICS",
     "SimulationResult", "interpolate_efforts", "pd_feedback", "initial_state",
     "rollout", "rollout_adaptive", "simulate", "status_name",
     "PaperCheck", "paper_forward_check", "paper_pd_gains", "growth_rate_fit",
@@ -73,6 +75,11 @@ STATUS_NAMES: tuple[str, ...] = (
 COND_MAX = 1e5
 
 Feedback = Callable[..., jax.Array]
+
+# Which implementation of the model a simulator runs: ``"fast"`` (:mod:`ctjax.fast`, the
+# default) or ``"reference"`` (this module's :func:`state_derivative`, the paper's Eq. 36
+# as written); the same model to round-off (``tests/test_simulation.py``).
+DYNAMICS = ("fast", "reference")
 
 
 def status_name(code: int) -> str:
@@ -111,17 +118,42 @@ def rk4_step(
     configuration at ``x_next`` (the warm start of the next step), ``converged`` is
     True when every kinematics solve of the step converged.
     """
-    return rk4(_derivative(params), _projection(params), linear_inputs(u0, u1), x, xp_guess, dt,
-               deps=(params, u0, u1, dt))
+    ref = _MODELS["reference"]
+    return rk4(_derivative(params, ref), _projection(params, ref), linear_inputs(u0, u1), x,
+               xp_guess, dt, deps=(params, u0, u1, dt))
 
 
-def _derivative(params: Params):
-    return lambda x, u, xp: state_derivative(params, x, u, xp)
+class _Model(NamedTuple):
+    """What a simulator calls, from one implementation (:data:`DYNAMICS`); each has the
+    signature and meaning of the reference function named."""
+
+    forward_kinematics: Callable   # ctjax.kinematics.forward_kinematics
+    state_derivative: Callable     # state_derivative (this module)
+    singularity_measure: Callable  # ctjax.kinematics.singularity_measure
+    loop_residual: Callable        # ctjax.geometry.constraint_residual
 
 
-def _projection(params: Params):
+_MODELS = {
+    "fast": _Model(fast.forward_kinematics, fast.state_derivative, fast.singularity_measure,
+                   fast.loop_residual),
+    "reference": _Model(forward_kinematics, state_derivative, singularity_measure,
+                        constraint_residual),
+}
+
+
+def _model(dynamics: str) -> _Model:
+    if dynamics not in _MODELS:
+        raise ValueError(f"dynamics must be one of {DYNAMICS}, got {dynamics!r}")
+    return _MODELS[dynamics]
+
+
+def _derivative(params: Params, model: _Model):
+    return lambda x, u, xp: model.state_derivative(params, x, u, xp)
+
+
+def _projection(params: Params, model: _Model):
     def project(xa, xp):
-        sol = forward_kinematics(params, xa, xp)
+        sol = model.forward_kinematics(params, xa, xp)
         return sol.xp, sol.converged
 
     return project
@@ -155,23 +187,27 @@ def pd_feedback(path: Callable[[jax.Array], jax.Array]) -> Feedback:
 
 
 def initial_state(
-    params: Params, x0: jax.Array | None = None, xp_guess: jax.Array | None = None
+    params: Params, x0: jax.Array | None = None, xp_guess: jax.Array | None = None,
+    dynamics: str = "fast",
 ) -> tuple[jax.Array, jax.Array]:
     """Initial state (12,) and its closed passive configuration (18,).
 
     ``x0`` defaults to rest at the MODEL.md home pose with ``b = 0.35`` m.  The passive
     coordinates come from forward kinematics started at ``xp_guess`` or at the home pose
     at the mean of ``b``; the result is not checked here (see ``SimulationResult``).
+    ``dynamics``: whose forward kinematics (:data:`DYNAMICS`; the same root to round-off).
     """
     if x0 is None:
         x0 = jnp.concatenate([jnp.zeros(3), jnp.full(3, 0.35), jnp.zeros(6)])
     x0 = jnp.asarray(x0, dtype=jnp.float64)
-    sol = _fk_jit(params, x0[:6], xp_guess)
+    sol = _fk_jit(dynamics)(params, x0[:6], xp_guess)
     return x0, sol.xp
 
 
 # Jitted once: eager forward kinematics would retrace its Newton loops on every call.
-_fk_jit = jax.jit(forward_kinematics)
+@functools.cache
+def _fk_jit(dynamics: str):
+    return jax.jit(_model(dynamics).forward_kinematics)
 
 
 # ----------------------------------------------------------------------- results
@@ -205,7 +241,7 @@ class SimulationResult(NamedTuple):
         return names[0] if s.ndim == 0 else names
 
 
-def _classify(params, x1, xp1, converged, cond_max):
+def _classify(params, model: _Model, x1, xp1, converged, cond_max):
     """Status of a candidate step result (the first failure reason that applies)."""
     # A status carries no derivative: keep the SVD of J_p out of every JVP/VJP.
     params, x1, xp1 = jax.lax.stop_gradient((params, x1, xp1))
@@ -214,31 +250,30 @@ def _classify(params, x1, xp1, converged, cond_max):
     if cond_max is None:
         singular = jnp.array(False)
     else:
-        singular = ~(singularity_measure(params, q1) < cond_max)
+        singular = ~(model.singularity_measure(params, q1) < cond_max)
     return jnp.where(
         ~finite, STATUS_NONFINITE,
         jnp.where(~converged, STATUS_KINEMATICS,
                   jnp.where(singular, STATUS_SINGULAR, STATUS_OK)))
 
 
-def _loop_residual(params, xp, xa):
-    from ctjax.geometry import constraint_residual
-
-    return jnp.max(jnp.abs(constraint_residual(params, jnp.concatenate([xp, xa]))))
+def _loop_residual(params, model: _Model, xp, xa):
+    return jnp.max(jnp.abs(model.loop_residual(params, jnp.concatenate([xp, xa]))))
 
 
 # ------------------------------------------------------------- fixed-step RK4
-def _explicit_rk(params, x, xp_guess, t, h, efforts_fn, A, C, deps=()):
+def _explicit_rk(params, model, x, xp_guess, t, h, efforts_fn, A, C, deps=()):
     """Stages of an explicit RK scheme at time ``t`` with efforts ``efforts_fn(t, x)``
     (:func:`ctjax.integrators.explicit_rk_stages`; ``deps``: what ``efforts_fn`` reads)."""
-    return explicit_rk_stages(_derivative(params), lambda c, xs: efforts_fn(t + c * h, xs),
+    return explicit_rk_stages(_derivative(params, model), lambda c, xs: efforts_fn(t + c * h, xs),
                               x, xp_guess, h, A, C, deps=(params, t, h, deps))
 
 
-def _rk4_law(params, x, xp_guess, t, dt, efforts_fn, deps=()):
+def _rk4_law(params, model, x, xp_guess, t, dt, efforts_fn, deps=()):
     """RK4 step with efforts ``efforts_fn(t, x)`` at each stage; as :func:`rk4_step`."""
-    return rk4(_derivative(params), _projection(params), lambda c, xs: efforts_fn(t + c * dt, xs),
-               x, xp_guess, dt, deps=(params, t, dt, deps))
+    return rk4(_derivative(params, model), _projection(params, model),
+               lambda c, xs: efforts_fn(t + c * dt, xs), x, xp_guess, dt,
+               deps=(params, t, dt, deps))
 
 
 def _efforts_fn(table_t, table_u, feedback, fb_args):
@@ -252,7 +287,7 @@ def _efforts_fn(table_t, table_u, feedback, fb_args):
 
 
 @functools.partial(
-    jax.jit, static_argnames=("feedback", "max_steps", "block", "cond_max"))
+    jax.jit, static_argnames=("feedback", "max_steps", "block", "cond_max", "dynamics"))
 def rollout(
     params: Params,
     x0: jax.Array,
@@ -268,6 +303,7 @@ def rollout(
     max_steps: int,
     block: int = 32,
     cond_max: float | None = COND_MAX,
+    dynamics: str = "fast",
 ) -> SimulationResult:
     """Fixed-step RK4 simulation of one trajectory (unbatched; ``vmap`` it).
 
@@ -287,11 +323,14 @@ def rollout(
       block: steps per ``jax.checkpoint`` block: reverse mode stores one state per
         block and recomputes inside a block (memory ~ max_steps/block + block states).
       cond_max: ``cond(J_p)`` above which a state counts as singular (None: no check).
+      dynamics: ``"fast"`` (:mod:`ctjax.fast`) or ``"reference"`` (:func:`state_derivative`,
+        the paper's formulation as written): the same model to round-off (:data:`DYNAMICS`).
 
     Returns:
       :class:`SimulationResult` with ``max_steps + 1`` rows; rows beyond ``n_steps``
       or after a failure repeat the last state and have ``valid == False``.
     """
+    model = _model(dynamics)
     x0 = jnp.asarray(x0, jnp.float64)
     dt = jnp.asarray(dt, jnp.float64)
     t0 = jnp.asarray(t0, jnp.float64)
@@ -305,8 +344,8 @@ def rollout(
         t = t0 + k * dt
 
         def advance(_):
-            x1, xp1, ok = _rk4_law(params, x, xp, t, dt, efforts_fn, deps)
-            s = _classify(params, x1, xp1, ok, cond_max)
+            x1, xp1, ok = _rk4_law(params, model, x, xp, t, dt, efforts_fn, deps)
+            s = _classify(params, model, x1, xp1, ok, cond_max)
             good = s == STATUS_OK
             # Freeze a failed trajectory at its last good state: no NaN flows onwards.
             return (jnp.where(good, x1, x), jnp.where(good, xp1, xp), s,
@@ -322,15 +361,15 @@ def rollout(
 
     ks = jnp.arange(n_blocks * block).reshape(n_blocks, block)
     # Close the loop at x0 (xp0 may be only a guess) so row 0 is exact too.
-    sol0 = forward_kinematics(params, x0[:6], xp0)
-    status0 = _classify(params, x0, sol0.xp, sol0.converged, cond_max)
+    sol0 = model.forward_kinematics(params, x0[:6], xp0)
+    status0 = _classify(params, model, x0, sol0.xp, sol0.converged, cond_max)
     carry0 = (*carry_init((x0, sol0.xp), deps), status0, jnp.array(0))
     (_, _, status, k_stop), (X, XP) = jax.lax.scan(run_block, carry0, ks)
     X = jnp.concatenate([x0[None], X.reshape(-1, 12)[:max_steps]])
     XP = jnp.concatenate([sol0.xp[None], XP.reshape(-1, 18)[:max_steps]])
     rows = jnp.arange(max_steps + 1)
     valid = (rows <= k_stop) & (status0 == STATUS_OK)
-    res = jax.vmap(lambda xp, x: _loop_residual(params, xp, x[:6]))(XP, X)
+    res = jax.vmap(lambda xp, x: _loop_residual(params, model, xp, x[:6]))(XP, X)
     t = t0 + rows * dt
     return SimulationResult(t, X, XP, res, valid, status, t0 + k_stop * dt, k_stop)
 
@@ -350,7 +389,7 @@ _DP_B5 = _DP_A[6]  # FSAL: the last stage is evaluated at the 5th-order solution
 _DP_B4 = np.array([5179 / 57600, 0, 7571 / 16695, 393 / 640, -92097 / 339200, 187 / 2100, 1 / 40])
 
 
-@functools.partial(jax.jit, static_argnames=("feedback", "max_steps", "cond_max"))
+@functools.partial(jax.jit, static_argnames=("feedback", "max_steps", "cond_max", "dynamics"))
 def rollout_adaptive(
     params: Params,
     x0: jax.Array,
@@ -366,6 +405,7 @@ def rollout_adaptive(
     feedback: Feedback | None = None,
     max_steps: int = 100_000,
     cond_max: float | None = COND_MAX,
+    dynamics: str = "fast",
 ) -> SimulationResult:
     """Dormand–Prince 5(4) with step-size control, reporting at ``t_out`` (T,) s.
 
@@ -376,9 +416,11 @@ def rollout_adaptive(
     a kink of the piecewise-linear input.  A step whose kinematics fails is retried with
     a quarter of the step.  ``max_steps`` bounds accepted plus rejected steps
     (``STATUS_STEP_BUDGET`` when exceeded).  Forward-mode only (a ``while_loop``).
+    ``dynamics``: as in :func:`rollout`.
 
     Returns :class:`SimulationResult`; ``n_steps`` counts accepted steps.
     """
+    model = _model(dynamics)
     x0 = jnp.asarray(x0, jnp.float64)
     t_out = jnp.asarray(t_out, jnp.float64)
     efforts_fn = _efforts_fn(table_t, table_u, feedback, fb_args)
@@ -388,7 +430,7 @@ def rollout_adaptive(
     h_min = 1e-12 * jnp.maximum(1.0, jnp.max(jnp.abs(t_out)))
 
     def dp_step(x, xp, t, h):
-        K, _, xp_last, ok = _explicit_rk(params, x, xp, t, h, efforts_fn, A, C, deps)
+        K, _, xp_last, ok = _explicit_rk(params, model, x, xp, t, h, efforts_fn, A, C, deps)
         x5 = x + h * (b5 @ K)
         err = h * ((b5 - b4) @ K)
         scale = atol + rtol * jnp.maximum(jnp.abs(x), jnp.abs(x5))
@@ -405,7 +447,7 @@ def rollout_adaptive(
             h_try = jnp.minimum(h, t_end - t)
             x5, xp5, ok, en = dp_step(x, xp, t, h_try)
             # The last stage sits at x5, so xp5 is its closed configuration.
-            s = _classify(params, x5, xp5, ok, cond_max)
+            s = _classify(params, model, x5, xp5, ok, cond_max)
             en = jnp.where(jnp.isfinite(en), en, jnp.inf)
             kin_fail = s != STATUS_OK
             accept = (~kin_fail) & (en <= 1.0)
@@ -429,8 +471,8 @@ def rollout_adaptive(
         reached = status == STATUS_OK
         return (x, xp, t, h, status, n_acc, n_tot), (x, xp, reached, t)
 
-    sol0 = forward_kinematics(params, x0[:6], xp0)
-    status0 = _classify(params, x0, sol0.xp, sol0.converged, cond_max)
+    sol0 = model.forward_kinematics(params, x0[:6], xp0)
+    status0 = _classify(params, model, x0, sol0.xp, sol0.converged, cond_max)
     carry0 = (x0, sol0.xp, t_out[0], jnp.asarray(h0, jnp.float64), status0,
               jnp.array(0), jnp.array(0))
     (_, _, t_last, _, status, n_acc, _), (X, XP, reached, _) = jax.lax.scan(
@@ -438,7 +480,7 @@ def rollout_adaptive(
     X = jnp.concatenate([x0[None], X])
     XP = jnp.concatenate([sol0.xp[None], XP])
     valid = jnp.concatenate([(status0 == STATUS_OK)[None], reached])
-    res = jax.vmap(lambda xp, x: _loop_residual(params, xp, x[:6]))(XP, X)
+    res = jax.vmap(lambda xp, x: _loop_residual(params, model, xp, x[:6]))(XP, X)
     k_last = jnp.sum(valid) - 1
     t_stop = jnp.where(k_last >= 0, t_out[jnp.maximum(k_last, 0)], t_out[0])
     return SimulationResult(t_out, X, XP, res, valid, status, t_stop, n_acc)
@@ -473,17 +515,18 @@ def _pad_to(tree, n):
 
 
 @functools.cache
-def _batched_fk(params_batched: bool):
-    return jax.jit(jax.vmap(lambda p, x: forward_kinematics(p, x[:6]).xp,
+def _batched_fk(params_batched: bool, dynamics: str):
+    fk = _model(dynamics).forward_kinematics
+    return jax.jit(jax.vmap(lambda p, x: fk(p, x[:6]).xp,
                             in_axes=(0 if params_batched else None, 0)))
 
 
 @functools.cache
-def _batched_rollout(axes: tuple, feedback, max_steps, block, cond_max):
+def _batched_rollout(axes: tuple, feedback, max_steps, block, cond_max, dynamics):
     def one(params, x0, xp0, table_u, fb_args, table_t, dt, n_steps, t0):
         return rollout(params, x0, xp0, table_t, table_u, dt, n_steps, fb_args, t0,
                        feedback=feedback, max_steps=max_steps, block=block,
-                       cond_max=cond_max)
+                       cond_max=cond_max, dynamics=dynamics)
 
     out_axes = SimulationResult(None, 0, 0, 0, 0, 0, 0, 0)
     return jax.jit(jax.vmap(one, in_axes=(*axes, None, None, None, None), out_axes=out_axes))
@@ -509,6 +552,7 @@ def simulate(
     max_steps: int | None = None,
     block: int = 32,
     cond_max: float | None = COND_MAX,
+    dynamics: str = "fast",
 ) -> SimulationResult:
     """Fixed-step RK4 simulation, one trajectory or a batch (Eq. 36).
 
@@ -533,11 +577,14 @@ def simulate(
       max_steps: static scan length (default ``n_steps``); a larger value lets several
         horizons share one compilation.
       block, cond_max: see :func:`rollout`.
+      dynamics: ``"fast"`` (:mod:`ctjax.fast`, the default) or ``"reference"`` (the
+        paper's formulation as written, ~10× slower): the same model to round-off.
 
     Returns:
       :class:`SimulationResult` with batch axis B first when batched.
     """
     ensure_x64()
+    _model(dynamics)  # a bad name fails here, before any compilation
     table_t = jnp.asarray(efforts[0], jnp.float64)
     table_u = jnp.asarray(efforts[1], jnp.float64)
     if table_t.ndim != 1 or table_t.shape[0] < 1:
@@ -576,10 +623,10 @@ def simulate(
     if batch is None:
         batch = B > 0 or chunk_size is not None or mesh is not None
     if not batch:
-        x0_, xp0_ = _initial(params, x0, xp0)
+        x0_, xp0_ = initial_state(params, x0, xp0, dynamics)
         return rollout(params, x0_, xp0_, table_t, table_u, dt, n_steps, feedback_args, t0,
                        feedback=feedback, max_steps=max_steps, block=block,
-                       cond_max=cond_max)
+                       cond_max=cond_max, dynamics=dynamics)
 
     if B == 0:
         B = 1
@@ -589,7 +636,7 @@ def simulate(
     x0 = jnp.asarray(x0, jnp.float64)
     x0 = jnp.broadcast_to(x0, (B, 12)) if x0.ndim == 1 else x0
     if xp0 is None:
-        xp0 = _batched_fk(bp)(params, x0)
+        xp0 = _batched_fk(bp, dynamics)(params, x0)
     xp0 = jnp.asarray(xp0, jnp.float64)
     xp0 = jnp.broadcast_to(xp0, (B, 18)) if xp0.ndim == 1 else xp0
     if feedback_args_batched:
@@ -600,7 +647,7 @@ def simulate(
                              f"{B}; got shapes {bad}")
     axes = (0 if bp else None, 0, 0, 0 if table_u.ndim == 3 else None,
             0 if feedback_args_batched else None)
-    fn = _batched_rollout(axes, feedback, max_steps, block, cond_max)
+    fn = _batched_rollout(axes, feedback, max_steps, block, cond_max, dynamics)
     batched_args = [params, x0, xp0, table_u, feedback_args]
 
     chunk = B if chunk_size is None else max(1, min(chunk_size, B))
@@ -632,10 +679,6 @@ def simulate(
         res = jax.tree.map(lambda *a: jnp.concatenate(a), *outs)
     return res._replace(t=res.t[0])
 
-
-def _initial(params, x0, xp0):
-    x0_, xp_ = initial_state(params, x0, xp0)
-    return x0_, xp_
 
 
 # ------------------------------------------- the paper's Fig. 9–12 pipeline (Eq. 42)
@@ -692,16 +735,20 @@ def linearised_growth_rates(params: Params, x: jax.Array, xp: jax.Array, u: jax.
     return np.array([np.max(np.linalg.eigvals(Ji).real) for Ji in J])
 
 
-def paper_pd_gains(params: Params, omega: float = 30.0, zeta: float = 1.0):
-    """PD gains from the reduced inertia at home, ``Kp = M̃_ii ω²``, ``Kd = 2ζω M̃_ii``
-    (6,) each: a critically damped ``ω`` rad/s loop per actuator, well above the
-    open-loop growth rate."""
-    from ctjax.virtual_work import reduced_model_fast
-
-    x0, xp0 = initial_state(params)
-    q = jnp.concatenate([xp0, x0[:6]])
-    m = jnp.diag(reduced_model_fast(params, q, jnp.zeros(6)).M_tilde)
+def paper_pd_gains(params: Params, omega: float = 30.0, zeta: float = 1.0,
+                   q: jax.Array | None = None):
+    """PD gains from the reduced inertia, ``Kp = M̃_ii ω²``, ``Kd = 2ζω M̃_ii`` (6,) each:
+    a critically damped ``ω`` rad/s loop per actuator, well above the open-loop growth
+    rate.  ``M̃`` at the closed configuration ``q`` (24,), by default the home pose of
+    :func:`initial_state` (``ctjax.fast.reduced_model_fast``: the reference's to round-off)."""
+    if q is None:
+        x0, xp0 = initial_state(params)
+        q = jnp.concatenate([xp0, x0[:6]])
+    m = jnp.diag(_reduced_model_jit(params, q, jnp.zeros(6)).M_tilde)
     return m * omega**2, 2.0 * zeta * omega * m
+
+
+_reduced_model_jit = jax.jit(fast.reduced_model_fast)
 
 
 def paper_forward_check(
@@ -715,6 +762,7 @@ def paper_forward_check(
     agreement_tol: float = 1e-3,
     linearised: bool = True,
     progress: bool = False,
+    dynamics: str = "fast",
 ) -> PaperCheck:
     """The paper's inverse-then-forward validation (Fig. 9–12), honestly done.
 
@@ -728,8 +776,10 @@ def paper_forward_check(
     3. closed loop: the same feed-forward plus :func:`pd_feedback` with
        :func:`paper_pd_gains` over the full horizon; the tracking error is reported.
 
-    ``agreement_tol`` (rad or m) defines the open-loop agreement horizon.
+    ``agreement_tol`` (rad or m) defines the open-loop agreement horizon; ``dynamics``
+    chooses the simulator's implementation (:data:`DYNAMICS`).
     """
+    _model(dynamics)
     from ctjax.inverse_dynamics import inverse_dynamics_path
     from ctjax.trajectories import PATHS, sample
 
@@ -752,14 +802,14 @@ def paper_forward_check(
             print(f"paper check: {msg}", file=sys.stderr, flush=True)
 
     say(f"open-loop replay, {n} RK4 steps of {dt} s")
-    ol = simulate(params, table, dt=dt, n_steps=n, x0=x0, xp0=xp0)
+    ol = simulate(params, table, dt=dt, n_steps=n, x0=x0, xp0=xp0, dynamics=dynamics)
     e_ol = np.max(np.abs(np.asarray(ol.x[:, :6]) - np.asarray(xa_d)), axis=1)
     e_ol = np.where(np.asarray(ol.valid), e_ol, np.inf)
     Kp, Kd = paper_pd_gains(params, omega, zeta)
     law = pd_feedback(PATHS[path])
     say(f"closed-loop run, omega = {omega} rad/s, zeta = {zeta}")
     cl = simulate(params, table, dt=dt, n_steps=n, x0=x0, xp0=xp0, feedback=law,
-                  feedback_args=(Kp, Kd))
+                  feedback_args=(Kp, Kd), dynamics=dynamics)
     e_cl_vec = np.abs(np.asarray(cl.x[:, :6]) - np.asarray(xa_d))
     e_cl = e_cl_vec.max(axis=1)
     tt = np.asarray(ol.t)

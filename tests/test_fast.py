@@ -73,6 +73,26 @@ def test_loop_residual_matches_geometry(params, states):
                ctjax.constraint_residual(params, perturbed), 1e-14, "f(q)")
 
 
+# cond(J_p): the same 18×18 matrix to round-off (1e-14 relative), so its singular values
+# agree to about cond·1e-14; near the threshold (1e5) that is still 1e-9 relative.
+RTOL_COND = 1e-9
+
+
+def test_singularity_measure_matches_reference(params, states):
+    """cond(J_p) of the closed-form residuals equals the reference's, in the workspace and
+    near a singularity (the lower links nearly stretched: b close to r_o + l_d)."""
+    qs = list(states["q"][:4])
+    home = ctjax.home_configuration(params, 0.35)[:18]
+    b = float(params.r_o + params.l_d) - 2e-4
+    near = kinematics.forward_kinematics(params, jnp.array([0, 0, 0, b, b, b]), home)
+    assert bool(near.converged)
+    qs.append(near.q)
+    fast_cond = jax.jit(jax.vmap(lambda q: fast.singularity_measure(params, q)))(jnp.stack(qs))
+    ref_cond = jax.jit(jax.vmap(lambda q: kinematics.singularity_measure(params, q)))(jnp.stack(qs))
+    assert float(ref_cond[-1]) > 10 * float(np.max(ref_cond[:-1])), ref_cond  # it is near one
+    np.testing.assert_allclose(fast_cond, ref_cond, rtol=RTOL_COND)
+
+
 def test_forward_kinematics_matches_reference(params, states):
     sol = jax.jit(fast.forward_kinematics_batch)(params, states["xa"], states["guess"])
     assert bool(np.all(sol.converged))

@@ -1,5 +1,6 @@
 """Forward simulation (Eq. 36): convergence order, accuracy control, energy, loop closure,
-batching / sharding / chunking, gradients, failure reporting, and the command.
+batching / sharding / chunking, gradients, failure reporting, the command, and the fast
+simulator (the default) against the reference formulation.
 
 Kept quick: every rollout here shares ONE static shape (``MAX_STEPS`` rows, an effort
 table of ``K`` rows) so that each jitted function compiles once for the module; the
@@ -206,6 +207,21 @@ def test_batched_and_chunked_equal_one_at_a_time(table, start, batch4):
             np.testing.assert_allclose(full.x[i], one[i].x, rtol=0, atol=ROUNDOFF)
     assert chunked.x.shape == (4, MAX_STEPS + 1, 12)
     assert np.asarray(chunked.status).tolist() == [S.STATUS_OK] * 4
+
+
+def test_fast_and_reference_dynamics_agree(table, start, batch4):
+    """The default simulator (``dynamics="fast"``, :mod:`ctjax.fast`) runs the same model as
+    the paper's formulation as written (``"reference"``): the same rows to round-off."""
+    P, x0, U, one = batch4
+    p0 = jax.tree.map(lambda a: a[0], P)
+    ref = S.rollout(p0, x0[0], start[1], table[0], U[0], DT_COARSE[0], 8,
+                    max_steps=MAX_STEPS, dynamics="reference")
+    assert int(ref.status) == int(one[0].status) == S.STATUS_OK
+    np.testing.assert_allclose(one[0].x, ref.x, rtol=0, atol=ROUNDOFF)
+    np.testing.assert_allclose(one[0].xp, ref.xp, rtol=0, atol=ROUNDOFF)
+    np.testing.assert_allclose(one[0].residual, ref.residual, rtol=0, atol=LOOP_TOL)
+    with pytest.raises(ValueError, match=r"dynamics must be one of \('fast', 'reference'\)"):
+        S.simulate(p0, table, dt=DT_COARSE[0], dynamics="quick")
 
 
 def test_singular_member_does_not_spoil_the_batch(params, table, start, batch4):

@@ -9,7 +9,8 @@ by less than dt, with the efforts held at the last row's values).  S0.json gives
 initial actuator state as keys beta1..3, b1..3 (rad, m) and dbeta1..3, db1..3 (rad/s,
 m/s); absent keys default to rest at the MODEL.md home pose with b = 0.35 m.
 Integration: fixed-step RK4, the passive coordinates closed by forward kinematics at
-every stage.
+every stage; --dynamics reference runs the paper's formulation as written instead of
+ctjax.fast (the same results to round-off, about 7 times slower).
 
 S.csv has t, the actuator positions and velocities (beta1..b3, dbeta1..db3), the 18
 passive coordinates (xQ..ad3, MODEL.md names) and a status column.  A run that fails
@@ -66,6 +67,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    "this path (eq42 is the paper's) instead of --efforts")
     p.add_argument("--quick", action="store_true",
                    help="with --paper: 2 s horizon and dt = 0.005 s (a smoke run)")
+    p.add_argument("--dynamics", choices=("fast", "reference"), default="fast",
+                   help="model implementation: fast (ctjax.fast, default) or reference (the "
+                   "paper's formulation as written, ~7x slower); the same results to round-off")
 
 
 def read_initial(path: Path) -> np.ndarray:
@@ -120,7 +124,8 @@ def run(args: argparse.Namespace) -> int:
             f"(loop-closure residual {float(sol.residual):.3e} m); no output written")
     duration = float(t[-1] - t[0])
     n_steps = int(np.ceil(duration / args.dt - 1e-9))
-    res = simulate(params, (t, u), dt=args.dt, n_steps=n_steps, x0=x0, xp0=sol.xp)
+    res = simulate(params, (t, u), dt=args.dt, n_steps=n_steps, x0=x0, xp0=sol.xp,
+                   dynamics=args.dynamics)
     valid = np.asarray(res.valid)
     n = int(valid.sum())
     times = np.asarray(res.t)[:n]
@@ -155,7 +160,8 @@ def _run_paper(args: argparse.Namespace) -> int:
     # The pipeline's default step is 0.002 s (tabulated every 0.001 s); --dt overrides it.
     dt = 0.002 if args.dt == 0.001 else args.dt
     kwargs = {"duration": 2.0, "dt": 0.005} if args.quick else {"dt": dt}
-    check = paper_forward_check(params, args.paper, progress=True, **kwargs)
+    check = paper_forward_check(params, args.paper, progress=True, dynamics=args.dynamics,
+                                **kwargs)
     files = write_paper_check(check, args.output)
     files += plot_paper_check(check, args.output)
     s = check.summary
