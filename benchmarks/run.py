@@ -16,13 +16,16 @@ Measures, on this machine and in this run (issue 6):
     stay in the workspace) as a ratio to the rollout itself, with XLA's peak temporary
     memory for both;
 (e) the compile time of every jitted function;
+(f) ``ctjax.simulate``, the batched simulator a user calls (status checks, frozen failures
+    and all), per trajectory-step with its default fast dynamics and with
+    ``dynamics="reference"`` (the paper's formulation as written); full run only;
 
 and the peers: MuJoCo (``mj_forward``, ``mj_step`` with RK4, ``mujoco.rollout`` on
 all cores), Pinocchio (``constraintDynamics`` on the bridge model) and the CasADi model
 (its ``Function`` evaluated by CasADi's virtual machine), each "unavailable" when its
 bridge or package is missing.  Every figure is the median of repeated timings after a
 warm-up, with ``block_until_ready``.  Prints a markdown table and, with ``--json``,
-writes the numbers (keys ``fd_eval_us``, ``rk4_step_us``, ``id_us``,
+writes the numbers (keys ``fd_eval_us``, ``rk4_step_us``, ``id_us``, ``simulate_us``,
 ``grad_over_forward``, ``compile_s``, ``memory_mb``, ``machine``, ...).
 
 ``--quick`` (about 2 min here, nearly all of it compiles) keeps every key but measures fewer
@@ -232,6 +235,33 @@ def bench_ctjax(params, cfg, out):
     return Q, XAD, EFF
 
 
+def bench_simulate(params, cfg, out):
+    """(f) ``ctjax.simulate`` on a batch of open-loop trajectories near home: efforts that
+    hold the home state against gravity, rising 10 % over the horizon; the first call
+    (compile and run) is reported as its compile time."""
+    B, T = cfg["sim_batch"], cfg["sim_steps"]
+    sim = out["simulate_us"] = {"batch": B, "steps": T}
+    if B is None:
+        return
+    dt = 1e-3
+    x0, xp0 = ctjax.simulation.initial_state(params)
+    hold, _ = jax.jit(fast.inverse_dynamics)(params, jnp.concatenate([xp0, x0[:6]]),
+                                             jnp.zeros(6), jnp.zeros(6))
+    table = (jnp.array([0.0, T * dt]), jnp.stack([hold, 1.1 * hold]))
+    X0 = jnp.tile(x0, (B, 1)).at[:, 0].add(jnp.linspace(-0.05, 0.05, B))
+    for dyn in ("fast", "reference") if cfg["sim_reference"] else ("fast",):
+        def run(dyn=dyn):
+            return ctjax.simulate(params, table, dt=dt, n_steps=T, x0=X0, dynamics=dyn).x
+
+        t0 = time.perf_counter()
+        jax.block_until_ready(run())
+        out["compile_s"][f"simulate_b{B}_{dyn}"] = time.perf_counter() - t0
+        sim[dyn] = 1e6 * _median_time(run, 3) / (B * T)
+        res = ctjax.simulate(params, table, dt=dt, n_steps=T, x0=X0, dynamics=dyn)
+        sim[f"{dyn}_ok"] = int(np.sum(np.asarray(res.ok)))
+    sim.setdefault("reference", None)
+
+
 def _size(cfg, label):
     return label if label in cfg["fd_batches"] else None
 
@@ -396,6 +426,10 @@ def table(out) -> str:
                          f"mujoco.rollout {_fmt(rk.get('mujoco_rollout'))} ({threads} threads)"))
     for k, v in out["id_us"].items():
         rows.append((f"inverse dynamics, per eval, batch {k[7:]} (µs)", v, ""))
+    sim = out.get("simulate_us") or {}
+    if sim.get("fast") is not None:
+        rows.append((f"ctjax.simulate, per trajectory-step, batch {sim['batch']} × {sim['steps']}"
+                     " steps (µs)", sim["fast"], f"dynamics=\"reference\" {_fmt(sim.get('reference'))}"))
     r = out.get("rollout", {})
     rows.append((f"gradient / forward of a {r.get('steps')}-step rollout",
                  out.get("grad_over_forward"),
@@ -411,12 +445,13 @@ def table(out) -> str:
 CONFIGS = {
     "full": {"fd_batches": [64, 1024, 4096], "rk4_batch": 1024, "id_batch": 1024,
              "rollout_steps": 1000, "repeats": 15, "inner_single": 20, "inner_peer": 2000,
-             "mj_rollout_steps": 100},
+             "mj_rollout_steps": 100, "sim_batch": 64, "sim_steps": 200, "sim_reference": True},
     "quick": {"fd_batches": [1024], "rk4_batch": 1024, "id_batch": 1024,
               "rollout_steps": 100, "repeats": 5, "inner_single": 10, "inner_peer": 500,
-              "mj_rollout_steps": 20},
+              "mj_rollout_steps": 20, "sim_batch": None, "sim_steps": None, "sim_reference": False},
     "tiny": {"fd_batches": [64], "rk4_batch": 8, "id_batch": 8, "rollout_steps": 5,
-             "repeats": 2, "inner_single": 2, "inner_peer": 20, "mj_rollout_steps": 2},
+             "repeats": 2, "inner_single": 2, "inner_peer": 20, "mj_rollout_steps": 2,
+             "sim_batch": None, "sim_steps": None, "sim_reference": False},
 }
 
 
@@ -439,6 +474,7 @@ def main(argv=None) -> dict:
     out = {"mode": mode, "config": cfg, "fd_eval_us": {}, "rk4_step_us": {}, "id_us": {},
            "compile_s": {}, "memory_mb": {}, "peers": {}, "machine": machine()}
     Q, XAD, _ = bench_ctjax(params, cfg, out)
+    bench_simulate(params, cfg, out)
     bench_mujoco(params, cfg, out, Q[0])
     bench_pinocchio(params, cfg, out, Q[0], _qdot(params, Q[0], XAD[0]))
     bench_casadi(params, cfg, out, Q[0], XAD[0])
