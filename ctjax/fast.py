@@ -75,7 +75,7 @@ from ctjax.params import Params
 
 __all__ = [
     "forward_kinematics", "forward_dynamics", "reduced_model_fast", "state_derivative",
-    "rk4_step", "inverse_dynamics", "loop_residual", "singularity_measure",
+    "rk4_step", "rk4_law_batch", "inverse_dynamics", "loop_residual", "singularity_measure",
     "forward_kinematics_batch", "forward_dynamics_batch", "rk4_step_batch",
     "inverse_dynamics_batch",
 ]
@@ -1131,13 +1131,19 @@ def _join(xp):
 _state_derivative = jax.checkpoint(_state_derivative_core)
 
 
-def _rk4_step(params: Params, x, xp_guess, u0, u1, dt):
+def _rk4_cols(params: Params, x, xp_guess, inputs, dt, deps):
+    """One RK4 step on columns: ``x`` (12, B), ``xp_guess`` (18, B), ``inputs(c, xs) -> (6, B)``;
+    ``deps`` as in :func:`ctjax.integrators.rk4` (``params`` added here)."""
     def project(xa, xp):
         sol = _forward_kinematics(params, xa, _join(xp))
         return sol.q[:18], sol.converged
 
-    return rk4(lambda xs, u, xp: _state_derivative(params, xs, u, xp), project, linear_inputs(u0, u1),
-               x, _split(xp_guess), dt, deps=(params, u0, u1))
+    return rk4(lambda xs, u, xp: _state_derivative(params, xs, u, xp), project, inputs,
+               x, _split(xp_guess), dt, deps=(params, deps))
+
+
+def _rk4_step(params: Params, x, xp_guess, u0, u1, dt):
+    return _rk4_cols(params, x, xp_guess, linear_inputs(u0, u1), dt, (u0, u1))
 
 
 def state_derivative(params: Params, x: jax.Array, efforts: jax.Array, xp_guess: jax.Array):
@@ -1171,6 +1177,19 @@ def rk4_step_batch(params: Params, x: jax.Array, xp_guess: jax.Array, u0: jax.Ar
     """
     xn, xp, ok = _in_chunks(lambda *a: _rk4_step(params, *a, dt),
                             *_rows_to_cols(x, xp_guess, u0, u1))
+    return xn.T, xp.T, ok
+
+
+def rk4_law_batch(params: Params, x: jax.Array, xp_guess: jax.Array,
+                  inputs, dt: float | jax.Array, deps=()):
+    """One RK4 step of every row under a control law: ``x`` (B, 12), ``xp_guess`` (B, 18),
+    ``inputs(c, xs) -> (B, 6)`` the efforts at fraction ``c`` of the step at stage states
+    ``xs`` (B, 12) (a table, feedback, per row).  ``deps``: what ``inputs`` reads (as in
+    :func:`ctjax.integrators.rk4`).  Returns ``(x_next (B, 12), xp_next (B, 18),
+    converged (B,))``, the rows of :func:`rk4_step`; no chunking (see :data:`CHUNK`).
+    """
+    x, xp_guess = _f64(x, xp_guess)
+    xn, xp, ok = _rk4_cols(params, x.T, xp_guess.T, lambda c, xs: inputs(c, xs.T).T, dt, deps)
     return xn.T, xp.T, ok
 
 

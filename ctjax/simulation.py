@@ -125,19 +125,43 @@ def rk4_step(
 
 class _Model(NamedTuple):
     """What a simulator calls, from one implementation (:data:`DYNAMICS`); each has the
-    signature and meaning of the reference function named."""
+    signature and meaning of the reference function named, and ``rk4_rows`` steps a batch
+    (:func:`_rk4_rows_vmapped`)."""
 
     forward_kinematics: Callable   # ctjax.kinematics.forward_kinematics
     state_derivative: Callable     # state_derivative (this module)
     singularity_measure: Callable  # ctjax.kinematics.singularity_measure
     loop_residual: Callable        # ctjax.geometry.constraint_residual
+    rk4_rows: Callable             # _rk4_rows_vmapped
+
+
+def _rk4_rows_vmapped(params, model, X, XP, t, dt, efforts_row, data, data_axes, deps):
+    """One RK4 step of every row: ``X`` (B, 12), ``XP`` (B, 18); the efforts at stage time
+    ``t_`` and state ``x_`` (12,) are ``efforts_row(t_, x_, d)`` with ``d`` row ``i`` of
+    ``data`` (leading axes ``data_axes``, ``None`` where shared).  Returns
+    ``(X_next, XP_next, converged (B,))``.  This one ``vmap``s the unbatched step."""
+    def one(x, xp, d):
+        return _rk4_law(params, model, x, xp, t, dt, lambda t_, x_: efforts_row(t_, x_, d), deps)
+
+    return jax.vmap(one, in_axes=(0, 0, data_axes))(X, XP, data)
+
+
+def _rk4_rows_fast(params, model, X, XP, t, dt, efforts_row, data, data_axes, deps):
+    """:func:`_rk4_rows_vmapped` by :func:`ctjax.fast.rk4_law_batch`: the fast path with the
+    batch as its last axis, about twice as fast as ``vmap`` of the unbatched step (whose
+    batch-first layout leaves XLA tiny inner loops of 3 legs)."""
+    def inputs(c, xs):
+        return jax.vmap(lambda x_, d: efforts_row(t + c * dt, x_, d), in_axes=(0, data_axes))(
+            xs, data)
+
+    return fast.rk4_law_batch(params, X, XP, inputs, dt, deps=(t, dt, deps))
 
 
 _MODELS = {
     "fast": _Model(fast.forward_kinematics, fast.state_derivative, fast.singularity_measure,
-                   fast.loop_residual),
+                   fast.loop_residual, _rk4_rows_fast),
     "reference": _Model(forward_kinematics, state_derivative, singularity_measure,
-                        constraint_residual),
+                        constraint_residual, _rk4_rows_vmapped),
 }
 
 
@@ -276,14 +300,21 @@ def _rk4_law(params, model, x, xp_guess, t, dt, efforts_fn, deps=()):
                deps=(params, t, dt, deps))
 
 
-def _efforts_fn(table_t, table_u, feedback, fb_args):
-    def fn(t, x):
+def _efforts_row(table_t, feedback):
+    """``efforts(t, x, (table_u, fb_args)) -> (6,)``: the table plus the feedback law."""
+    def fn(t, x, data):
+        table_u, fb_args = data
         u = interpolate_efforts(table_t, table_u, t)
         if feedback is not None:
             u = u + (feedback(t, x) if fb_args is None else feedback(t, x, fb_args))
         return u
 
     return fn
+
+
+def _efforts_fn(table_t, table_u, feedback, fb_args):
+    fn = _efforts_row(table_t, feedback)
+    return lambda t, x: fn(t, x, (table_u, fb_args))
 
 
 @functools.partial(
@@ -330,29 +361,42 @@ def rollout(
       :class:`SimulationResult` with ``max_steps + 1`` rows; rows beyond ``n_steps``
       or after a failure repeat the last state and have ``valid == False``.
     """
-    model = _model(dynamics)
     x0 = jnp.asarray(x0, jnp.float64)
+    res = _rollout_rows(params, x0[None], jnp.asarray(xp0, jnp.float64)[None], table_t,
+                        (table_u, fb_args), (None, None), dt, n_steps, t0, feedback=feedback,
+                        max_steps=max_steps, block=block, cond_max=cond_max, dynamics=dynamics)
+    return res._replace(**{k: getattr(res, k)[0] for k in res._fields if k != "t"})
+
+
+def _rollout_rows(params, x0, xp0, table_t, data, data_axes, dt, n_steps, t0, *, feedback,
+                  max_steps, block, cond_max, dynamics):
+    """:func:`rollout` of a batch of rows: ``x0`` (B, 12), ``xp0`` (B, 18); ``data =
+    (table_u, fb_args)`` per row along ``data_axes`` (``None``: shared).  One step of all
+    rows at a time (``_Model.rk4_rows``); a row that fails is frozen, the others go on."""
+    model = _model(dynamics)
     dt = jnp.asarray(dt, jnp.float64)
     t0 = jnp.asarray(t0, jnp.float64)
-    efforts_fn = _efforts_fn(table_t, table_u, feedback, fb_args)
-    deps = (params, x0, table_t, table_u, fb_args, dt, t0)
+    efforts_row = _efforts_row(table_t, feedback)
+    deps = (params, x0, table_t, data, dt, t0)
     block = max(1, min(block, max_steps))
     n_blocks = -(-max_steps // block)
+    classify = jax.vmap(lambda x_, xp_, ok_: _classify(params, model, x_, xp_, ok_, cond_max))
 
     def step(carry, k):
         x, xp, status, k_stop = carry
         t = t0 + k * dt
+        active = (k < n_steps) & (status == STATUS_OK)
 
         def advance(_):
-            x1, xp1, ok = _rk4_law(params, model, x, xp, t, dt, efforts_fn, deps)
-            s = _classify(params, model, x1, xp1, ok, cond_max)
-            good = s == STATUS_OK
+            x1, xp1, ok = model.rk4_rows(params, model, x, xp, t, dt, efforts_row, data,
+                                         data_axes, deps)
+            s = classify(x1, xp1, ok)
+            good = active & (s == STATUS_OK)
             # Freeze a failed trajectory at its last good state: no NaN flows onwards.
-            return (jnp.where(good, x1, x), jnp.where(good, xp1, xp), s,
-                    jnp.where(good, k_stop + 1, k_stop))
+            return (jnp.where(good[:, None], x1, x), jnp.where(good[:, None], xp1, xp),
+                    jnp.where(active, s, status), jnp.where(good, k_stop + 1, k_stop))
 
-        active = (k < n_steps) & (status == STATUS_OK)
-        new = jax.lax.cond(active, advance, lambda _: (x, xp, status, k_stop), None)
+        new = jax.lax.cond(jnp.any(active), advance, lambda _: (x, xp, status, k_stop), None)
         return new, (new[0], new[1])
 
     @jax.checkpoint
@@ -361,15 +405,17 @@ def rollout(
 
     ks = jnp.arange(n_blocks * block).reshape(n_blocks, block)
     # Close the loop at x0 (xp0 may be only a guess) so row 0 is exact too.
-    sol0 = model.forward_kinematics(params, x0[:6], xp0)
-    status0 = _classify(params, model, x0, sol0.xp, sol0.converged, cond_max)
-    carry0 = (*carry_init((x0, sol0.xp), deps), status0, jnp.array(0))
+    sol0 = jax.vmap(lambda a, g: model.forward_kinematics(params, a, g))(x0[:, :6], xp0)
+    status0 = classify(x0, sol0.xp, sol0.converged)
+    k0 = jnp.zeros(x0.shape[0], dtype=int)
+    carry0 = (*carry_init((x0, sol0.xp), deps), status0, k0)
     (_, _, status, k_stop), (X, XP) = jax.lax.scan(run_block, carry0, ks)
-    X = jnp.concatenate([x0[None], X.reshape(-1, 12)[:max_steps]])
-    XP = jnp.concatenate([sol0.xp[None], XP.reshape(-1, 18)[:max_steps]])
+    B = x0.shape[0]
+    X = jnp.concatenate([x0[None], X.reshape(-1, B, 12)[:max_steps]]).swapaxes(0, 1)
+    XP = jnp.concatenate([sol0.xp[None], XP.reshape(-1, B, 18)[:max_steps]]).swapaxes(0, 1)
     rows = jnp.arange(max_steps + 1)
-    valid = (rows <= k_stop) & (status0 == STATUS_OK)
-    res = jax.vmap(lambda xp, x: _loop_residual(params, model, xp, x[:6]))(XP, X)
+    valid = (rows <= k_stop[:, None]) & (status0 == STATUS_OK)[:, None]
+    res = jax.vmap(jax.vmap(lambda xp, x: _loop_residual(params, model, xp, x[:6])))(XP, X)
     t = t0 + rows * dt
     return SimulationResult(t, X, XP, res, valid, status, t0 + k_stop * dt, k_stop)
 
@@ -523,10 +569,20 @@ def _batched_fk(params_batched: bool, dynamics: str):
 
 @functools.cache
 def _batched_rollout(axes: tuple, feedback, max_steps, block, cond_max, dynamics):
+    """The batch as one rollout of B rows (every step of all rows at once, the fast path's
+    batch layout); a parameter sweep (batched ``Params``) ``vmap``s the one-trajectory
+    rollout instead."""
+    kw = dict(feedback=feedback, max_steps=max_steps, block=block, cond_max=cond_max,
+              dynamics=dynamics)
+    if axes[0] is None:
+        def rows(params, x0, xp0, table_u, fb_args, table_t, dt, n_steps, t0):
+            return _rollout_rows(params, x0, xp0, table_t, (table_u, fb_args), axes[3:], dt,
+                                 n_steps, t0, **kw)
+
+        return jax.jit(rows)
+
     def one(params, x0, xp0, table_u, fb_args, table_t, dt, n_steps, t0):
-        return rollout(params, x0, xp0, table_t, table_u, dt, n_steps, fb_args, t0,
-                       feedback=feedback, max_steps=max_steps, block=block,
-                       cond_max=cond_max, dynamics=dynamics)
+        return rollout(params, x0, xp0, table_t, table_u, dt, n_steps, fb_args, t0, **kw)
 
     out_axes = SimulationResult(None, 0, 0, 0, 0, 0, 0, 0)
     return jax.jit(jax.vmap(one, in_axes=(*axes, None, None, None, None), out_axes=out_axes))
