@@ -76,6 +76,7 @@ from ctjax.params import Params
 __all__ = [
     "forward_kinematics", "forward_dynamics", "reduced_model_fast", "state_derivative",
     "rk4_step", "rk4_law_batch", "inverse_dynamics", "loop_residual", "singularity_measure",
+    "passive_constraint_jacobian",
     "forward_kinematics_batch", "forward_dynamics_batch", "rk4_step_batch",
     "inverse_dynamics_batch",
 ]
@@ -280,16 +281,19 @@ def loop_residual(params: Params, q: jax.Array) -> jax.Array:
     return _loop_residual(params, jnp.asarray(q, dtype=jnp.float64)[:, None])[:, 0]
 
 
-def singularity_measure(params: Params, q: jax.Array) -> jax.Array:
-    """``cond(J_p)`` (2-norm) at ``q`` (24,), as :func:`ctjax.kinematics.singularity_measure`.
+def passive_constraint_jacobian(params: Params, q: jax.Array) -> jax.Array:
+    """``J_p = ∂f/∂q_p`` (18, 18) at ``q`` (24,): the first block of
+    :func:`ctjax.kinematics.split_jacobian`, by forward mode through the closed-form
+    residuals (:func:`loop_residual`, equal to the reference's ``f``)."""
+    q = jnp.asarray(q, dtype=jnp.float64)
+    return jax.jacfwd(lambda xp: loop_residual(params, jnp.concatenate([xp, q[18:]])))(q[:18])
 
-    ``J_p = ∂f/∂q_p`` (18, 18) by forward mode through the closed-form residuals
-    (:func:`loop_residual`, equal to the reference's ``f``, so this is the same matrix),
-    then its singular values.  No derivative: it is a status, not a model output.
-    """
+
+def singularity_measure(params: Params, q: jax.Array) -> jax.Array:
+    """``cond(J_p)`` (2-norm) at ``q`` (24,), as :func:`ctjax.kinematics.singularity_measure`
+    (the same matrix, :func:`passive_constraint_jacobian`).  No derivative: a status."""
     params, q = lax.stop_gradient((params, jnp.asarray(q, dtype=jnp.float64)))
-    Jp = jax.jacfwd(lambda xp: loop_residual(params, jnp.concatenate([xp, q[18:]])))(q[:18])
-    s = jnp.linalg.svd(Jp, compute_uv=False)
+    s = jnp.linalg.svd(passive_constraint_jacobian(params, q), compute_uv=False)
     return s[0] / s[-1]
 
 

@@ -47,7 +47,7 @@ from ctjax import fast
 from ctjax._config import ensure_x64
 from ctjax.geometry import constraint_residual
 from ctjax.integrators import carry_init, explicit_rk_stages, linear_inputs, rk4
-from ctjax.kinematics import forward_kinematics, singularity_measure
+from ctjax.kinematics import forward_kinematics, split_jacobian
 from ctjax.params import Params
 from ctjax.virtual_work import forward_dynamics
 
@@ -130,7 +130,7 @@ class _Model(NamedTuple):
 
     forward_kinematics: Callable   # ctjax.kinematics.forward_kinematics
     state_derivative: Callable     # state_derivative (this module)
-    singularity_measure: Callable  # ctjax.kinematics.singularity_measure
+    jacobian_p: Callable           # J_p (18, 18): ctjax.kinematics.split_jacobian(...)[0]
     loop_residual: Callable        # ctjax.geometry.constraint_residual
     rk4_rows: Callable             # _rk4_rows_vmapped
 
@@ -158,10 +158,11 @@ def _rk4_rows_fast(params, model, X, XP, t, dt, efforts_row, data, data_axes, de
 
 
 _MODELS = {
-    "fast": _Model(fast.forward_kinematics, fast.state_derivative, fast.singularity_measure,
-                   fast.loop_residual, _rk4_rows_fast),
-    "reference": _Model(forward_kinematics, state_derivative, singularity_measure,
-                        constraint_residual, _rk4_rows_vmapped),
+    "fast": _Model(fast.forward_kinematics, fast.state_derivative,
+                   fast.passive_constraint_jacobian, fast.loop_residual, _rk4_rows_fast),
+    "reference": _Model(forward_kinematics, state_derivative,
+                        lambda p, q: split_jacobian(p, q)[0], constraint_residual,
+                        _rk4_rows_vmapped),
 }
 
 
@@ -266,19 +267,39 @@ class SimulationResult(NamedTuple):
 
 
 def _classify(params, model: _Model, x1, xp1, converged, cond_max):
-    """Status of a candidate step result (the first failure reason that applies)."""
+    """Status of candidate step results, rows ``x1`` (B, 12), ``xp1`` (B, 18), ``converged``
+    (B,): the first failure reason that applies, per row."""
     # A status carries no derivative: keep the SVD of J_p out of every JVP/VJP.
     params, x1, xp1 = jax.lax.stop_gradient((params, x1, xp1))
-    finite = jnp.all(jnp.isfinite(x1)) & jnp.all(jnp.isfinite(xp1))
-    q1 = jnp.concatenate([jnp.where(finite, xp1, 0.0), jnp.where(finite, x1[:6], 0.0)])
+    finite = jnp.all(jnp.isfinite(x1), axis=1) & jnp.all(jnp.isfinite(xp1), axis=1)
+    q1 = jnp.where(finite[:, None], jnp.concatenate([xp1, x1[:, :6]], axis=1), 0.0)
     if cond_max is None:
-        singular = jnp.array(False)
+        singular = jnp.zeros_like(finite)
     else:
-        singular = ~(model.singularity_measure(params, q1) < cond_max)
+        singular = _singular(params, model, q1, cond_max)
     return jnp.where(
         ~finite, STATUS_NONFINITE,
         jnp.where(~converged, STATUS_KINEMATICS,
                   jnp.where(singular, STATUS_SINGULAR, STATUS_OK)))
+
+
+def _singular(params, model: _Model, q, cond_max):
+    """``cond(J_p) >= cond_max`` (or not finite) per row of ``q`` (B, 24).
+
+    ``cond₂(J) <= ‖J‖_F ‖J⁻¹‖_F`` (at most 18·cond₂ for 18×18), so a row whose bound is
+    below ``cond_max`` is not singular; the SVD of the batch runs only when some row's
+    bound reaches it.  The bound costs one LU, the SVD about four times as much (batch
+    256: J_p 5.5 µs, its inverse 6.5 µs, its singular values 24 µs per state).
+    """
+    J = jax.vmap(lambda q_: model.jacobian_p(params, q_))(q)
+    bound = jnp.linalg.norm(J, axis=(1, 2)) * jnp.linalg.norm(jnp.linalg.inv(J), axis=(1, 2))
+    near = ~(bound < cond_max)
+
+    def exact(J):
+        s = jnp.linalg.svd(J, compute_uv=False)
+        return near & ~(s[:, 0] / s[:, -1] < cond_max)
+
+    return jax.lax.cond(jnp.any(near), exact, lambda J: jnp.zeros_like(near), J)
 
 
 def _loop_residual(params, model: _Model, xp, xa):
@@ -380,7 +401,8 @@ def _rollout_rows(params, x0, xp0, table_t, data, data_axes, dt, n_steps, t0, *,
     deps = (params, x0, table_t, data, dt, t0)
     block = max(1, min(block, max_steps))
     n_blocks = -(-max_steps // block)
-    classify = jax.vmap(lambda x_, xp_, ok_: _classify(params, model, x_, xp_, ok_, cond_max))
+    def classify(x_, xp_, ok_):
+        return _classify(params, model, x_, xp_, ok_, cond_max)
 
     def step(carry, k):
         x, xp, status, k_stop = carry
@@ -493,7 +515,7 @@ def rollout_adaptive(
             h_try = jnp.minimum(h, t_end - t)
             x5, xp5, ok, en = dp_step(x, xp, t, h_try)
             # The last stage sits at x5, so xp5 is its closed configuration.
-            s = _classify(params, model, x5, xp5, ok, cond_max)
+            s = _classify(params, model, x5[None], xp5[None], ok[None], cond_max)[0]
             en = jnp.where(jnp.isfinite(en), en, jnp.inf)
             kin_fail = s != STATUS_OK
             accept = (~kin_fail) & (en <= 1.0)
@@ -518,7 +540,8 @@ def rollout_adaptive(
         return (x, xp, t, h, status, n_acc, n_tot), (x, xp, reached, t)
 
     sol0 = model.forward_kinematics(params, x0[:6], xp0)
-    status0 = _classify(params, model, x0, sol0.xp, sol0.converged, cond_max)
+    status0 = _classify(params, model, x0[None], sol0.xp[None], sol0.converged[None],
+                        cond_max)[0]
     carry0 = (x0, sol0.xp, t_out[0], jnp.asarray(h0, jnp.float64), status0,
               jnp.array(0), jnp.array(0))
     (_, _, t_last, _, status, n_acc, _), (X, XP, reached, _) = jax.lax.scan(

@@ -224,6 +224,26 @@ def test_fast_and_reference_dynamics_agree(table, start, batch4):
         S.simulate(p0, table, dt=DT_COARSE[0], dynamics="quick")
 
 
+def test_singularity_screen_equals_the_exact_test(params):
+    """The simulators flag ``cond(J_p) >= cond_max`` through a cheap upper bound and an SVD
+    only where the bound reaches the threshold: the same verdict as the SVD alone, for
+    thresholds between every pair of states (both branches: screened out, and exact)."""
+    home = ctjax.home_configuration(params, 0.35)[:18]
+    b_edge = float(params.r_o + params.l_d)
+    xa = [[0.1, -0.1, 0.05, 0.34, 0.36, 0.38], [0, 0, 0, 0.35, 0.35, 0.35],
+          [0.0, 0.0, 0.0] + [b_edge - 5e-3] * 3,
+          [0.0, 0.0, 0.0] + [b_edge - 2e-4] * 3]
+    sols = [ctjax.forward_kinematics(params, jnp.asarray(a), home) for a in xa]
+    assert all(bool(sol.converged) for sol in sols)
+    Q = jnp.stack([sol.q for sol in sols])
+    exact = np.array([float(ctjax.fast.singularity_measure(params, q)) for q in Q])
+    cuts = np.sqrt(np.sort(exact)[1:] * np.sort(exact)[:-1])  # between consecutive states
+    screen = jax.jit(lambda Q_, c: S._singular(params, S._MODELS["fast"], Q_, c))
+    for cond_max in [*cuts, S.COND_MAX, 0.5 * exact.min()]:
+        assert np.asarray(screen(Q, cond_max)).tolist() == (exact >= cond_max).tolist(), (
+            cond_max, exact)
+
+
 def test_singular_member_does_not_spoil_the_batch(params, table, start, batch4):
     """Rails pushed outwards at 300 N stretch the lower links flat (b → r_o + l_d):
     that trajectory stops; the other is bit-for-bit its solo run."""
