@@ -287,19 +287,54 @@ def _singular(params, model: _Model, q, cond_max):
     """``cond(J_p) >= cond_max`` (or not finite) per row of ``q`` (B, 24).
 
     ``cond₂(J) <= ‖J‖_F ‖J⁻¹‖_F`` (at most 18·cond₂ for 18×18), so a row whose bound is
-    below ``cond_max`` is not singular; the SVD of the batch runs only when some row's
-    bound reaches it.  The bound costs one LU, the SVD about four times as much (batch
-    256: J_p 5.5 µs, its inverse 6.5 µs, its singular values 24 µs per state).
+    below ``cond_max`` is not singular; the singular values are computed only when some
+    row's bound reaches it (batch 256: J_p 5.5 µs per state, its singular values 24 µs).
+    No batched LAPACK: jaxlib 0.10's batched kernels deadlock when several CPU devices
+    run them at once (``mesh=``; every one of LU, QR, SVD and eigh hung on two devices),
+    so the bound's inverse is plain JAX (:func:`_inverse_frobenius`) and the SVD runs
+    one matrix per call.
     """
     J = jax.vmap(lambda q_: model.jacobian_p(params, q_))(q)
-    bound = jnp.linalg.norm(J, axis=(1, 2)) * jnp.linalg.norm(jnp.linalg.inv(J), axis=(1, 2))
+    bound = jnp.linalg.norm(J, axis=(1, 2)) * _inverse_frobenius(J)
     near = ~(bound < cond_max)
 
     def exact(J):
-        s = jnp.linalg.svd(J, compute_uv=False)
+        s = jax.lax.map(lambda j: jnp.linalg.svd(j, compute_uv=False), J)
         return near & ~(s[:, 0] / s[:, -1] < cond_max)
 
     return jax.lax.cond(jnp.any(near), exact, lambda J: jnp.zeros_like(near), J)
+
+
+# J_p is block lower-triangular: the lower loops (rows 0–8) involve neither Q's pose nor
+# the upper link angles (columns 0:6 and 12:15).
+_LOWER_COLS = np.r_[6:12, 15:18]
+_UPPER_COLS = np.r_[0:6, 12:15]
+
+
+def _inverse_frobenius(J):
+    """``‖J_p⁻¹‖_F`` (B,) for ``J`` (B, 18, 18), from its 9×9 diagonal blocks ``A, D``:
+    ``J⁻¹ = [[A⁻¹, 0], [−D⁻¹ C A⁻¹, D⁻¹]]`` (columns permuted, which the norm ignores)."""
+    A, C, D = J[:, :9][..., _LOWER_COLS], J[:, 9:][..., _LOWER_COLS], J[:, 9:][..., _UPPER_COLS]
+    Ai, Di = jax.vmap(_inverse)(A), jax.vmap(_inverse)(D)
+    X = jnp.einsum("bij,bjk,bkl->bil", Di, C, Ai)
+    return jnp.sqrt(sum(jnp.sum(m * m, axis=(1, 2)) for m in (Ai, Di, X)))
+
+
+def _inverse(A):
+    """``A⁻¹`` (n, n) by Gauss–Jordan elimination with partial pivoting, in plain JAX ops
+    (no LAPACK, see :func:`_singular`); a singular ``A`` gives inf/NaN."""
+    n = A.shape[-1]
+    idx = jnp.arange(n)
+
+    def eliminate(k, M):
+        p = jnp.argmax(jnp.where(idx >= k, jnp.abs(M[:, k]), -1.0))  # pivot row
+        rk, rp = M[k], M[p]
+        M = M.at[p].set(rk).at[k].set(rp)
+        row = M[k] / M[k, k]
+        return (M - M[:, k][:, None] * row[None, :]).at[k].set(row)
+
+    M = jnp.concatenate([A, jnp.eye(n, dtype=A.dtype)], axis=-1)
+    return jax.lax.fori_loop(0, n, eliminate, M)[:, n:]
 
 
 def _loop_residual(params, model: _Model, xp, xa):

@@ -40,6 +40,7 @@ LOOP_TOL = 1e-12      # m: Newton stops at 1e-13; a few ulps of 0.3 m lengths
 ROUNDOFF = 1e-11      # batched vs sharded vs chunked vs one-at-a-time (vectorised XLA
                       # kernels may reorder sums; 12 states of order 1, 10 steps)
 FD_RTOL = 1e-5        # central differences with h ~ 1e-6 relative: O(h²) + round-off/h
+INV_RTOL = 1e-10      # ‖J_p⁻¹‖_F, Gauss–Jordan against LAPACK: ~cond·ε, cond(J_p) ≤ 1e3 here
 
 
 def _params(**kw):
@@ -115,8 +116,15 @@ def sharded_subprocess(tmp_path_factory, params, table, start):
         one = jax.jit(step)
         step_diff = max(float(np.max(np.abs(np.asarray(a) - np.asarray(b))))
                         for a, b in zip(split(x, xp, u)[:2], one(x, xp, u)[:2]))
+        # the singularity screen on 4 devices with 256 rows each, 20 times (jaxlib's batched
+        # LAPACK kernels deadlock on several devices; the screen must not call them)
+        qs = np.tile(np.concatenate([d["xp0"], d["x0"][0, :6]]), (1024, 1))
+        qs = jax.device_put(qs, jax.sharding.NamedSharding(mesh, spec))
+        screen = jax.jit(lambda q_, c: S._singular(p, S._MODELS["fast"], q_, c))
+        flags = [bool(np.all(screen(qs, c))) for c in (10.0, 1e5) * 10]
         np.savez({str(folder / "out.npz")!r}, x=np.asarray(r.x), status=np.asarray(r.status),
-                 devices=len(r.x.sharding.device_set), step_diff=step_diff)
+                 devices=len(r.x.sharding.device_set), step_diff=step_diff,
+                 flags=np.array(flags))
     """)
     env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=4",
                PYTHONPATH=str(ROOT), JAX_PLATFORMS="cpu")
@@ -239,6 +247,9 @@ def test_singularity_screen_equals_the_exact_test(params):
     exact = np.array([float(ctjax.fast.singularity_measure(params, q)) for q in Q])
     cuts = np.sqrt(np.sort(exact)[1:] * np.sort(exact)[:-1])  # between consecutive states
     screen = jax.jit(lambda Q_, c: S._singular(params, S._MODELS["fast"], Q_, c))
+    J = np.stack([np.asarray(ctjax.fast.passive_constraint_jacobian(params, q)) for q in Q])
+    np.testing.assert_allclose(S._inverse_frobenius(jnp.asarray(J)),
+                               np.linalg.norm(np.linalg.inv(J), axis=(1, 2)), rtol=INV_RTOL)
     for cond_max in [*cuts, S.COND_MAX, 0.5 * exact.min()]:
         assert np.asarray(screen(Q, cond_max)).tolist() == (exact >= cond_max).tolist(), (
             cond_max, exact)
@@ -281,6 +292,9 @@ def test_sharded_equals_one_at_a_time(sharded_subprocess, batch4):
         np.testing.assert_allclose(r["x"][i], one.x, rtol=0, atol=ROUNDOFF)
     # fast.rk4_step_batch compiles under shard_map's checks and splitting rows changes nothing
     assert float(r["step_diff"]) <= ROUNDOFF
+    # the screen returned (no deadlock), flagging all rows at cond_max = 10 (cond ≈ 20 at
+    # home) and none at 1e5
+    assert r["flags"].tolist() == [True, False] * 10
 
 
 # -------------------------------------------------------------------- gradients
