@@ -17,8 +17,8 @@ Measures, on this machine and in this run (issue 6):
     memory for both;
 (e) the compile time of every jitted function;
 (f) ``ctjax.simulate``, the batched simulator a user calls (status checks, frozen failures
-    and all), per trajectory-step with its default fast dynamics and with
-    ``dynamics="reference"`` (the paper's formulation as written); full run only;
+    and all), per trajectory-step: on ``mujoco.rollout``'s batch over all devices, and its
+    fast path against ``dynamics="reference"`` (the paper's formulation); full run only;
 
 and the peers: MuJoCo (``mj_forward``, ``mj_step`` with RK4, ``mujoco.rollout`` on
 all cores), Pinocchio (``constraintDynamics`` on the bridge model) and the CasADi model
@@ -236,30 +236,39 @@ def bench_ctjax(params, cfg, out):
 
 
 def bench_simulate(params, cfg, out):
-    """(f) ``ctjax.simulate`` on a batch of open-loop trajectories near home: efforts that
-    hold the home state against gravity, rising 10 % over the horizon; the first call
-    (compile and run) is reported as its compile time."""
-    B, T = cfg["sim_batch"], cfg["sim_steps"]
-    sim = out["simulate_us"] = {"batch": B, "steps": T}
-    if B is None:
+    """(f) ``ctjax.simulate`` on batches of open-loop trajectories near home: efforts that
+    hold the home state against gravity, rising 10 % over the horizon.  The fast path on
+    the RK4 row's batch (``rk4_batch`` trajectories × ``mj_rollout_steps`` steps, as
+    ``mujoco.rollout``), split over all CPU devices (``mesh=``); and, with
+    ``sim_reference``, the fast path against ``dynamics="reference"`` on ``sim_batch`` ×
+    ``sim_steps`` on one device (no ``mesh``: the reference's batched LAPACK calls can
+    deadlock across devices).  A first call (compile and run) is its compile time."""
+    sim = out["simulate_us"] = {}
+    if not cfg["sim_reference"] and cfg["sim_batch"] is None:
         return
     dt = 1e-3
     x0, xp0 = ctjax.simulation.initial_state(params)
     hold, _ = jax.jit(fast.inverse_dynamics)(params, jnp.concatenate([xp0, x0[:6]]),
                                              jnp.zeros(6), jnp.zeros(6))
-    table = (jnp.array([0.0, T * dt]), jnp.stack([hold, 1.1 * hold]))
-    X0 = jnp.tile(x0, (B, 1)).at[:, 0].add(jnp.linspace(-0.05, 0.05, B))
-    for dyn in ("fast", "reference") if cfg["sim_reference"] else ("fast",):
-        def run(dyn=dyn):
-            return ctjax.simulate(params, table, dt=dt, n_steps=T, x0=X0, dynamics=dyn).x
+    devs = jax.devices()
+    mesh = Mesh(np.array(devs), ("batch",)) if len(devs) > 1 else None
+    runs = [("fast", cfg["rk4_batch"], cfg["mj_rollout_steps"], mesh)]
+    if cfg["sim_reference"]:
+        runs += [(dyn, cfg["sim_batch"], cfg["sim_steps"], None) for dyn in ("fast", "reference")]
+    for dyn, B, T, m in runs:
+        table = (jnp.array([0.0, T * dt]), jnp.stack([hold, 1.1 * hold]))
+        X0 = jnp.tile(x0, (B, 1)).at[:, 0].add(jnp.linspace(-0.05, 0.05, B))
+        key = f"{dyn}_b{B}x{T}" + (f"_{len(devs)}dev" if m is not None else "")
+
+        def run(dyn=dyn, T=T, table=table, X0=X0, m=m):
+            return ctjax.simulate(params, table, dt=dt, n_steps=T, x0=X0, dynamics=dyn, mesh=m)
 
         t0 = time.perf_counter()
-        jax.block_until_ready(run())
-        out["compile_s"][f"simulate_b{B}_{dyn}"] = time.perf_counter() - t0
-        sim[dyn] = 1e6 * _median_time(run, 3) / (B * T)
-        res = ctjax.simulate(params, table, dt=dt, n_steps=T, x0=X0, dynamics=dyn)
-        sim[f"{dyn}_ok"] = int(np.sum(np.asarray(res.ok)))
-    sim.setdefault("reference", None)
+        res = run()
+        jax.block_until_ready(res.x)
+        out["compile_s"][f"simulate_{key}"] = time.perf_counter() - t0
+        sim[key] = 1e6 * _median_time(lambda run=run: run().x, 3) / (B * T)
+        sim[f"{key}_ok"] = int(np.sum(np.asarray(res.ok)))
 
 
 def _size(cfg, label):
@@ -426,10 +435,10 @@ def table(out) -> str:
                          f"mujoco.rollout {_fmt(rk.get('mujoco_rollout'))} ({threads} threads)"))
     for k, v in out["id_us"].items():
         rows.append((f"inverse dynamics, per eval, batch {k[7:]} (µs)", v, ""))
-    sim = out.get("simulate_us") or {}
-    if sim.get("fast") is not None:
-        rows.append((f"ctjax.simulate, per trajectory-step, batch {sim['batch']} × {sim['steps']}"
-                     " steps (µs)", sim["fast"], f"dynamics=\"reference\" {_fmt(sim.get('reference'))}"))
+    for k, v in (out.get("simulate_us") or {}).items():
+        if not k.endswith("_ok"):
+            rows.append((f"ctjax.simulate, per trajectory-step, {k} (µs)", v,
+                         f"{(out['simulate_us'] or {}).get(k + '_ok')} trajectories ok"))
     r = out.get("rollout", {})
     rows.append((f"gradient / forward of a {r.get('steps')}-step rollout",
                  out.get("grad_over_forward"),
