@@ -241,8 +241,9 @@ def bench_simulate(params, cfg, out):
     the RK4 row's batch (``rk4_batch`` trajectories × ``mj_rollout_steps`` steps, as
     ``mujoco.rollout``), split over all CPU devices (``mesh=``); and, with
     ``sim_reference``, the fast path against ``dynamics="reference"`` on ``sim_batch`` ×
-    ``sim_steps`` on one device (no ``mesh``: the reference's batched LAPACK calls can
-    deadlock across devices).  A first call (compile and run) is its compile time."""
+    ``sim_steps``, only when the run has one device (``--devices 1``): with several, the
+    reference's batched LAPACK calls can deadlock.  A first call (compile and run) is its
+    compile time."""
     sim = out["simulate_us"] = {}
     if not cfg["sim_reference"] and cfg["sim_batch"] is None:
         return
@@ -253,7 +254,11 @@ def bench_simulate(params, cfg, out):
     devs = jax.devices()
     mesh = Mesh(np.array(devs), ("batch",)) if len(devs) > 1 else None
     runs = [("fast", cfg["rk4_batch"], cfg["mj_rollout_steps"], mesh)]
-    if cfg["sim_reference"]:
+    if cfg["sim_reference"] and len(devs) > 1:
+        # in a process with several CPU devices jaxlib's batched LAPACK kernels (the
+        # reference's Newton solves) can hang, even on one device (README, "Tests")
+        sim["reference"] = "skipped: several CPU devices (run with --devices 1)"
+    elif cfg["sim_reference"]:
         runs += [(dyn, cfg["sim_batch"], cfg["sim_steps"], None) for dyn in ("fast", "reference")]
     for dyn, B, T, m in runs:
         table = (jnp.array([0.0, T * dt]), jnp.stack([hold, 1.1 * hold]))
@@ -436,7 +441,7 @@ def table(out) -> str:
     for k, v in out["id_us"].items():
         rows.append((f"inverse dynamics, per eval, batch {k[7:]} (µs)", v, ""))
     for k, v in (out.get("simulate_us") or {}).items():
-        if not k.endswith("_ok"):
+        if not k.endswith("_ok") and k != "reference":
             rows.append((f"ctjax.simulate, per trajectory-step, {k} (µs)", v,
                          f"{(out['simulate_us'] or {}).get(k + '_ok')} trajectories ok"))
     r = out.get("rollout", {})

@@ -689,8 +689,8 @@ def simulate(
         bounded memory), with a progress line on stderr when ``progress``.
       mesh: a 1-D ``jax.sharding.Mesh``: each chunk is split over its devices along the
         batch axis (``NamedSharding``); the batch is padded to a multiple of the mesh.
-        (With ``dynamics="reference"`` this warns: jaxlib's batched LAPACK kernels, which
-        the reference calls, can deadlock across CPU devices.)
+        (``dynamics="reference"`` warns in a process with several CPU devices: jaxlib's
+        batched LAPACK kernels, which the reference calls, can deadlock there.)
       max_steps: static scan length (default ``n_steps``); a larger value lets several
         horizons share one compilation.
       block, cond_max: see :func:`rollout`.
@@ -768,12 +768,12 @@ def simulate(
     batched_args = [params, x0, xp0, table_u, feedback_args]
 
     chunk = B if chunk_size is None else max(1, min(chunk_size, B))
-    if mesh is not None and mesh.devices.size > 1 and dynamics == "reference":
+    if dynamics == "reference" and len(jax.devices()) > 1:
         warnings.warn(
-            "dynamics='reference' over several devices: its Newton solves and singularity "
-            "checks call jaxlib's batched LAPACK kernels, which can deadlock when several CPU "
-            "devices run them at once (a call that never returns); the default "
-            "dynamics='fast' calls none", RuntimeWarning, stacklevel=2)
+            "dynamics='reference' in a process with several CPU devices: its Newton solves "
+            "and singularity checks call jaxlib's batched LAPACK kernels, which can then "
+            "deadlock (a call that never returns); the default dynamics='fast' calls none",
+            RuntimeWarning, stacklevel=2)
     if mesh is not None:
         nd = mesh.devices.size
         chunk = -(-chunk // nd) * nd
