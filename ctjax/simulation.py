@@ -695,7 +695,8 @@ def simulate(
         horizons share one compilation.
       block, cond_max: see :func:`rollout`.
       dynamics: ``"fast"`` (:mod:`ctjax.fast`, the default) or ``"reference"`` (the
-        paper's formulation as written, ~10× slower): the same model to round-off.
+        paper's formulation as written; 6× slower for one trajectory, 15× for a batch of
+        64): the same model to round-off.
 
     Returns:
       :class:`SimulationResult` with batch axis B first when batched.

@@ -10,7 +10,8 @@ initial actuator state as keys beta1..3, b1..3 (rad, m) and dbeta1..3, db1..3 (r
 m/s); absent keys default to rest at the MODEL.md home pose with b = 0.35 m.
 Integration: fixed-step RK4, the passive coordinates closed by forward kinematics at
 every stage; --dynamics reference runs the paper's formulation as written instead of
-ctjax.fast (the same results to round-off, about 7 times slower).
+ctjax.fast (the same results to round-off, about 6 times slower: 2.6 ms against 0.42 ms
+per RK4 step).
 
 S.csv has t, the actuator positions and velocities (beta1..b3, dbeta1..db3), the 18
 passive coordinates (xQ..ad3, MODEL.md names) and a status column.  A run that fails
@@ -69,7 +70,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="with --paper: 2 s horizon and dt = 0.005 s (a smoke run)")
     p.add_argument("--dynamics", choices=("fast", "reference"), default="fast",
                    help="model implementation: fast (ctjax.fast, default) or reference (the "
-                   "paper's formulation as written, ~7x slower); the same results to round-off")
+                   "paper's formulation as written, ~6x slower); the same results to round-off")
 
 
 def read_initial(path: Path) -> np.ndarray:
