@@ -440,10 +440,11 @@ def table(out) -> str:
                          f"mujoco.rollout {_fmt(rk.get('mujoco_rollout'))} ({threads} threads)"))
     for k, v in out["id_us"].items():
         rows.append((f"inverse dynamics, per eval, batch {k[7:]} (µs)", v, ""))
-    for k, v in (out.get("simulate_us") or {}).items():
+    sim = out.get("simulate_us") or {}
+    for k, v in sim.items():
         if not k.endswith("_ok") and k != "reference":
             rows.append((f"ctjax.simulate, per trajectory-step, {k} (µs)", v,
-                         f"{(out['simulate_us'] or {}).get(k + '_ok')} trajectories ok"))
+                         f"{sim.get(k + '_ok')} trajectories ok"))
     r = out.get("rollout", {})
     rows.append((f"gradient / forward of a {r.get('steps')}-step rollout",
                  out.get("grad_over_forward"),

@@ -95,7 +95,7 @@ from ctjax.geometry import home_configuration
 from ctjax.inverse_dynamics import inverse_dynamics
 from ctjax.kinematics import ACCEPT_TOL, forward_kinematics, inverse_kinematics
 from ctjax.params import Params
-from ctjax.simulation import STATUS_NAMES, rk4_step, rollout_adaptive
+from ctjax.simulation import DYNAMICS, STATUS_NAMES, rk4_step, rollout_adaptive
 
 __all__ = [
     "TrajOptProblem", "SolverOptions", "TrajOptResult", "History", "TrajOptError",
@@ -106,7 +106,6 @@ __all__ = [
 ]
 
 EFFORT_WEIGHTS = (1.0, 1.0, 1.0, 0.01, 0.01, 0.01)  # T1..3 (N m)^2, F1..3 N^2
-DYNAMICS = ("fast", "reference")  # SolverOptions.dynamics
 HESSIANS = ("exact", "gauss-newton")  # SolverOptions.hessian
 
 

@@ -39,6 +39,7 @@ import numpy as np
 from ctjax.cli._common import add_params_option, load_params
 from ctjax.geometry import ACTIVE_NAMES, PASSIVE_NAMES
 from ctjax.io import InputError, read_table, write_table
+from ctjax.simulation import DYNAMICS
 from ctjax.trajectories import PATHS
 from ctjax.workspace import singularity_warning
 
@@ -68,7 +69,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    "this path (eq42 is the paper's) instead of --efforts")
     p.add_argument("--quick", action="store_true",
                    help="with --paper: 2 s horizon and dt = 0.005 s (a smoke run)")
-    p.add_argument("--dynamics", choices=("fast", "reference"), default="fast",
+    p.add_argument("--dynamics", choices=DYNAMICS, default="fast",
                    help="model implementation: fast (ctjax.fast, default) or reference (the "
                    "paper's formulation as written, ~6x slower); the same results to round-off")
 
