@@ -28,8 +28,10 @@ warm-up, with ``block_until_ready``.  Prints a markdown table and, with ``--json
 writes the numbers (keys ``fd_eval_us``, ``rk4_step_us``, ``id_us``, ``simulate_us``,
 ``grad_over_forward``, ``compile_s``, ``memory_mb``, ``machine``, ...).
 
-``--quick`` (about 2 min here, nearly all of it compiles) keeps every key but measures fewer
-sizes (batches it skips are ``null``), a 100-step rollout and fewer repeats.
+``--quick`` (about 40 s here) measures the forward dynamics (one call, batch 1024), the
+RK4 step and the inverse dynamics at batch 1024, and the peers; it keeps every key, with
+``null`` for what it skips: batches 64 and 4096, the single calls with the robot fixed and
+of the RK4 step, and (d), the rollout gradient, whose compile alone takes about 40 s.
 ``--tiny`` is for the CI smoke test: tiny sizes, peers still measured.
 """
 
@@ -149,10 +151,12 @@ def bench_ctjax(params, cfg, out):
                                                 cfg["repeats"], cfg["inner_single"])
     # the same call with the robot fixed (params closed over, constants of the program):
     # a traced Params is 27 arguments, which the dispatch checks on every call
-    f1c, comp["fd_single_fixed_params"] = _compile(
-        lambda q_, v_, e_: fast.forward_dynamics(params, q_, v_, e_), q, xad, eff)
-    fd_us["ctjax_single_fixed_params"] = 1e6 * _median_time(lambda: f1c(q, xad, eff),
-                                                             cfg["repeats"], cfg["inner_single"])
+    fd_us["ctjax_single_fixed_params"] = None
+    if cfg["extras"]:
+        f1c, comp["fd_single_fixed_params"] = _compile(
+            lambda q_, v_, e_: fast.forward_dynamics(params, q_, v_, e_), q, xad, eff)
+        fd_us["ctjax_single_fixed_params"] = 1e6 * _median_time(
+            lambda: f1c(q, xad, eff), cfg["repeats"], cfg["inner_single"])
     for label in (64, 1024, 4096):
         key = f"ctjax_b{label}"
         B = _size(cfg, label)
@@ -177,10 +181,12 @@ def bench_ctjax(params, cfg, out):
     rk_us[f"ctjax_b{B}"] = 1e6 * _median_time(lambda: st(xs, xps, us), cfg["repeats"]) / B
     if B != 1024:
         rk_us["ctjax_b1024"] = None
-    st1, comp["rk4_single"] = _compile(lambda x, xp, u: fast.rk4_step(params, x, xp, u, u, dt),
-                                       X[0], XP[0], EFF[0])
-    rk_us["ctjax_single"] = 1e6 * _median_time(lambda: st1(X[0], XP[0], EFF[0]),
-                                               cfg["repeats"], cfg["inner_single"])
+    rk_us["ctjax_single"] = None
+    if cfg["extras"]:
+        st1, comp["rk4_single"] = _compile(
+            lambda x, xp, u: fast.rk4_step(params, x, xp, u, u, dt), X[0], XP[0], EFF[0])
+        rk_us["ctjax_single"] = 1e6 * _median_time(lambda: st1(X[0], XP[0], EFF[0]),
+                                                   cfg["repeats"], cfg["inner_single"])
 
     # (c) inverse dynamics, batched (accelerations: reuse the efforts array as Ẍa)
     B = cfg["id_batch"]
@@ -189,16 +195,32 @@ def bench_ctjax(params, cfg, out):
     idb, comp[f"id_b{B}"] = _compile(fn, qb, vb, ab)
     id_us[f"ctjax_b{B}"] = 1e6 * _median_time(lambda: idb(qb, vb, ab), cfg["repeats"]) / B
 
-    # (d) gradient of a rollout loss / the rollout.  The robot is open-loop unstable (it
-    # falls under gravity), so the rollout is closed-loop: the efforts table holds it
-    # against gravity at the first state (inverse dynamics at rest) with a 20 % ripple,
-    # plus PD feedback on the actuators (critically damped at 30 rad/s, gains from M̃
-    # there: ctjax.simulation.paper_pd_gains).  Every step stays in the workspace
-    # (checked below): a trajectory that fails turns NaN, and NaN steps are cheap.
+    # (d) gradient of a rollout loss / the rollout
+    if cfg["gradient"]:
+        _bench_gradient(params, cfg, X[0], XP[0], Q[0], dt, comp, mem, out)
+    else:
+        out["rollout"] = {"steps": None, "forward_s": None, "grad_s": None,
+                          "valid_steps": None}
+        out["grad_over_forward"] = None
+        mem["rollout_forward"] = mem["rollout_grad"] = None
+    out["fd_eval_us"].update(fd_us)
+    out["rk4_step_us"].update(rk_us)
+    out["id_us"].update(id_us)
+    out["compile_s"].update(comp)
+    out["memory_mb"].update(mem)
+    return Q, XAD, EFF
+
+
+def _bench_gradient(params, cfg, x0, xp0, q0, dt, comp, mem, out):
+    """(d) gradient of a rollout loss / the rollout.  The robot is open-loop unstable (it
+    falls under gravity), so the rollout is closed-loop: the efforts table holds it against
+    gravity at the first state (inverse dynamics at rest) with a 20 % ripple, plus PD
+    feedback on the actuators (critically damped at 30 rad/s, gains from M̃ there:
+    ctjax.simulation.paper_pd_gains).  Every step stays in the workspace (checked below):
+    a trajectory that fails turns NaN, and NaN steps are cheap."""
     T = cfg["rollout_steps"]
-    x0, xp0 = X[0], XP[0]
-    hold, _ = jax.jit(fast.inverse_dynamics)(params, Q[0], jnp.zeros(6), jnp.zeros(6))
-    kp, kd = ctjax.simulation.paper_pd_gains(params, 30.0, 1.0, q=Q[0])
+    hold, _ = jax.jit(fast.inverse_dynamics)(params, q0, jnp.zeros(6), jnp.zeros(6))
+    kp, kd = ctjax.simulation.paper_pd_gains(params, 30.0, 1.0, q=q0)
     t_tab = jnp.arange(T) * dt
     U = hold[None] * (1.0 + 0.2 * jnp.sin(2 * jnp.pi * t_tab / 0.5))[:, None]
 
@@ -210,16 +232,21 @@ def bench_ctjax(params, cfg, out):
             return (xn, xpn), (xn, ok)
         return jax.lax.scan(step, (x0, xp0), U)[1]
 
-    def rollout(U):
-        xs, _ = trajectory(U)
-        return jnp.sum(xs * xs)
+    def rollout_and_states(U):
+        xs, ok = trajectory(U)
+        return jnp.sum(xs * xs), (xs, ok)
 
-    xs, ok = jax.jit(trajectory)(U)
+    def rollout(U):
+        return rollout_and_states(U)[0]
+
+    # the forward rollout is timed with its states as outputs (12 floats a step, for the
+    # workspace check): one compile instead of two
+    fwd, comp[f"rollout_{T}"] = _compile(rollout_and_states, U)
+    _, (xs, ok) = fwd(U)
     valid = int(np.sum(np.cumprod(np.asarray(ok) & np.all(np.isfinite(np.asarray(xs)), 1))))
     if valid < T:
         print(f"[bench] warning: the rollout left the workspace at step {valid} of {T}; "
               "its timings are not representative", file=sys.stderr, flush=True)
-    fwd, comp[f"rollout_{T}"] = _compile(rollout, U)
     grad, comp[f"rollout_{T}_grad"] = _compile(jax.grad(rollout), U)
     reps = max(3, cfg["repeats"] // 3)
     t_fwd = _median_time(lambda: fwd(U), reps)
@@ -227,12 +254,6 @@ def bench_ctjax(params, cfg, out):
     out["rollout"] = {"steps": T, "forward_s": t_fwd, "grad_s": t_grad, "valid_steps": valid}
     out["grad_over_forward"] = t_grad / t_fwd
     mem["rollout_forward"], mem["rollout_grad"] = _temp_mb(fwd), _temp_mb(grad)
-    out["fd_eval_us"].update(fd_us)
-    out["rk4_step_us"].update(rk_us)
-    out["id_us"].update(id_us)
-    out["compile_s"].update(comp)
-    out["memory_mb"].update(mem)
-    return Q, XAD, EFF
 
 
 def bench_simulate(params, cfg, out):
@@ -446,10 +467,14 @@ def table(out) -> str:
             rows.append((f"ctjax.simulate, per trajectory-step, {k} (µs)", v,
                          f"{sim.get(k + '_ok')} trajectories ok"))
     r = out.get("rollout", {})
-    rows.append((f"gradient / forward of a {r.get('steps')}-step rollout",
-                 out.get("grad_over_forward"),
-                 f"forward {_fmt(r.get('forward_s'), ' s')}, "
-                 f"gradient {_fmt(r.get('grad_s'), ' s')}; target ≤ 4"))
+    if r.get("steps") is None:
+        rows.append(("gradient / forward of a rollout", None,
+                     "not measured in this mode (run without --quick)"))
+    else:
+        rows.append((f"gradient / forward of a {r.get('steps')}-step rollout",
+                     out.get("grad_over_forward"),
+                     f"forward {_fmt(r.get('forward_s'), ' s')}, "
+                     f"gradient {_fmt(r.get('grad_s'), ' s')}; target ≤ 4"))
     lines = ["| quantity | ctjax | peers / target |", "|---|---|---|"]
     lines += [f"| {a} | {_fmt(b)} | {c} |" for a, b, c in rows]
     lines += ["", "| compiled function | compile (s) |", "|---|---|"]
@@ -460,13 +485,16 @@ def table(out) -> str:
 CONFIGS = {
     "full": {"fd_batches": [64, 1024, 4096], "rk4_batch": 1024, "id_batch": 1024,
              "rollout_steps": 1000, "repeats": 15, "inner_single": 20, "inner_peer": 2000,
-             "mj_rollout_steps": 100, "sim_batch": 64, "sim_steps": 200, "sim_reference": True},
+             "mj_rollout_steps": 100, "sim_batch": 64, "sim_steps": 200, "sim_reference": True,
+             "extras": True, "gradient": True},
     "quick": {"fd_batches": [1024], "rk4_batch": 1024, "id_batch": 1024,
-              "rollout_steps": 100, "repeats": 5, "inner_single": 10, "inner_peer": 500,
-              "mj_rollout_steps": 20, "sim_batch": None, "sim_steps": None, "sim_reference": False},
+              "rollout_steps": None, "repeats": 5, "inner_single": 10, "inner_peer": 500,
+              "mj_rollout_steps": 20, "sim_batch": None, "sim_steps": None, "sim_reference": False,
+              "extras": False, "gradient": False},
     "tiny": {"fd_batches": [64], "rk4_batch": 8, "id_batch": 8, "rollout_steps": 5,
              "repeats": 2, "inner_single": 2, "inner_peer": 20, "mj_rollout_steps": 2,
-             "sim_batch": None, "sim_steps": None, "sim_reference": False},
+             "sim_batch": None, "sim_steps": None, "sim_reference": False,
+             "extras": True, "gradient": True},
 }
 
 
@@ -474,7 +502,8 @@ def main(argv=None) -> dict:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--quick", action="store_true",
-                    help="fewer sizes (skipped batches are null), 100-step rollout")
+                    help="under a minute: batch 1024 only, no rollout gradient and no single "
+                         "RK4 step (what it skips is null in the JSON)")
     ap.add_argument("--tiny", action="store_true", help="tiny sizes, for the CI smoke test")
     ap.add_argument("--json", metavar="FILE", help="write the numbers to FILE (JSON)")
     ap.add_argument("--devices", type=int, default=os.cpu_count() or 1,
@@ -512,7 +541,7 @@ def main(argv=None) -> dict:
 
 def _qdot(params, q, xad):
     """``q̇ = N Ẋa`` (24,) for the peers (a velocity consistent with the loops)."""
-    return ctjax.null_space(params, q) @ xad
+    return jax.jit(ctjax.null_space)(params, q) @ xad  # jitted: 0.6 s, eager: 3.6 s
 
 
 def _jsonable(x):

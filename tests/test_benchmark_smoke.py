@@ -41,3 +41,21 @@ def test_benchmark_smoke(tmp_path):
     assert data["compile_s"] and "machine" in data
     assert data["fd_max_abs_diff_vs_reference"] < FD_AGREE
     assert "| quantity |" in run.stdout
+
+
+def test_quick_table_names_what_it_skips():
+    """``--quick`` leaves out the rollout gradient (its compile alone is ~40 s): the keys stay,
+    null, and the table says the row was not measured instead of printing "None-step"."""
+    sys.path.insert(0, str(ROOT / "benchmarks"))
+    import run as bench
+
+    assert bench.CONFIGS["quick"]["gradient"] is False
+    assert bench.CONFIGS["tiny"]["gradient"] and bench.CONFIGS["full"]["gradient"]
+    out = {"fd_eval_us": {"ctjax_single": 100.0, "ctjax_single_fixed_params": None},
+           "rk4_step_us": {"ctjax_b1024": 30.0, "ctjax_single": None}, "id_us": {},
+           "peers": {}, "compile_s": {"fd_single": 4.0},
+           "rollout": {"steps": None, "forward_s": None, "grad_s": None, "valid_steps": None},
+           "grad_over_forward": None}
+    text = bench.table(out)
+    assert "not measured in this mode" in text
+    assert "None" not in text
