@@ -55,7 +55,7 @@ from ctjax.virtual_work import forward_dynamics
 __all__ = [
     "state_derivative", "rk4_step",
     "STATUS_OK", "STATUS_SINGULAR", "STATUS_KINEMATICS", "STATUS_NONFINITE",
-    "STATUS_STEP_BUDGET", "STATUS_NAMES", "COND_MAX", "DYNAMICS",
+    "STATUS_STEP_BUDGET", "STATUS_NAMES", "COND_MAX", "DYNAMICS", "ROWS_PER_CALL",
     "SimulationResult", "interpolate_efforts", "pd_feedback", "initial_state",
     "rollout", "rollout_adaptive", "simulate", "status_name",
     "PaperCheck", "paper_forward_check", "paper_pd_gains", "growth_rate_fit",
@@ -81,6 +81,12 @@ Feedback = Callable[..., jax.Array]
 # default) or ``"reference"`` (this module's :func:`state_derivative`, the paper's Eq. 36
 # as written); the same model to round-off (``tests/test_simulation.py``).
 DYNAMICS = ("fast", "reference")
+
+#: Rows per device in one call of the batched simulator (:func:`simulate`) when
+#: ``chunk_size`` is not given and ``dynamics="fast"``.  Beyond a few hundred rows a step's
+#: working set leaves the cache: measured (one core, 100 steps, µs per trajectory-step) 51
+#: at 256 rows, 67 at 512, 72 at 1024; 1024 rows as 4 calls of 256: 48 (as 8 of 128: 59).
+ROWS_PER_CALL = 256
 
 
 def status_name(code: int) -> str:
@@ -647,6 +653,14 @@ def _batched_rollout(axes: tuple, feedback, max_steps, block, cond_max, dynamics
     return jax.jit(jax.vmap(one, in_axes=(*axes, None, None, None, None), out_axes=out_axes))
 
 
+def _default_chunk(B: int, n_devices: int) -> int:
+    """Rows per call for ``B`` trajectories over ``n_devices``: the batch in equal calls of
+    about :data:`ROWS_PER_CALL` rows per device (at least one call; the last call is padded
+    by fewer rows than there are calls)."""
+    calls = max(1, round(B / (ROWS_PER_CALL * n_devices)))
+    return -(-B // calls)
+
+
 def simulate(
     params: Params,
     efforts: tuple[Any, Any],
@@ -686,7 +700,11 @@ def simulate(
         axis B (e.g. a gain sweep), otherwise they are shared by the batch.
       batch: force batching (default: on when any input has a batch axis).
       chunk_size: run the batch in chunks of this many trajectories (one compilation,
-        bounded memory), with a progress line on stderr when ``progress``.
+        bounded memory), with a progress line on stderr when ``progress``.  Default:
+        about :data:`ROWS_PER_CALL` rows per device in each chunk for ``dynamics="fast"``
+        (larger calls are slower per trajectory: 1024 rows on one core 72 against 48 µs
+        per trajectory-step as 4 × 256), the whole batch at once for the reference.
+        The chunks' results are concatenated: peak memory about twice the result's.
       mesh: a 1-D ``jax.sharding.Mesh``: each chunk is split over its devices along the
         batch axis (``NamedSharding``); the batch is padded to a multiple of the mesh.
         (``dynamics="reference"`` warns in a process with several CPU devices: jaxlib's
@@ -768,7 +786,12 @@ def simulate(
     fn = _batched_rollout(axes, feedback, max_steps, block, cond_max, dynamics)
     batched_args = [params, x0, xp0, table_u, feedback_args]
 
-    chunk = B if chunk_size is None else max(1, min(chunk_size, B))
+    if chunk_size is not None:
+        chunk = max(1, min(chunk_size, B))
+    elif dynamics == "fast":
+        chunk = _default_chunk(B, 1 if mesh is None else mesh.devices.size)
+    else:
+        chunk = B
     if dynamics == "reference" and len(jax.devices()) > 1:
         warnings.warn(
             "dynamics='reference' in a process with several CPU devices: its Newton solves "

@@ -217,6 +217,23 @@ def test_batched_and_chunked_equal_one_at_a_time(table, start, batch4):
     assert np.asarray(chunked.status).tolist() == [S.STATUS_OK] * 4
 
 
+def test_default_chunks_equal_one_at_a_time(table, start, batch4, monkeypatch, capsys):
+    """Without ``chunk_size`` the fast simulator runs a large batch in calls of about
+    ``ROWS_PER_CALL`` rows per device (faster: the working set stays in cache); shrunk to 2
+    here, the four trajectories run as two calls and still equal the one-at-a-time runs."""
+    P, x0, U, one = batch4
+    assert [S._default_chunk(B, nd) for B, nd in [(1024, 1), (1024, 2), (300, 1), (400, 1)]] \
+        == [256, 512, 300, 200]
+    monkeypatch.setattr(S, "ROWS_PER_CALL", 2)
+    res = S.simulate(P, (table[0], U), x0=x0, dt=DT_COARSE[0], n_steps=8, max_steps=MAX_STEPS,
+                     xp0=start[1], progress=True)
+    assert "chunk 2/2" in capsys.readouterr().err
+    for i in range(4):
+        np.testing.assert_allclose(res.x[i], one[i].x, rtol=0, atol=ROUNDOFF)
+        np.testing.assert_allclose(res.xp[i], one[i].xp, rtol=0, atol=ROUNDOFF)
+    assert np.asarray(res.status).tolist() == [S.STATUS_OK] * 4
+
+
 def test_fast_and_reference_dynamics_agree(table, start, batch4):
     """The default simulator (``dynamics="fast"``, :mod:`ctjax.fast`) runs the same model as
     the paper's formulation as written (``"reference"``): the same rows to round-off."""
