@@ -32,7 +32,8 @@ writes the numbers (keys ``fd_eval_us``, ``rk4_step_us``, ``id_us``, ``simulate_
 RK4 step and the inverse dynamics at batch 1024, and the peers; it keeps every key, with
 ``null`` for what it skips: batches 64 and 4096, the single calls with the robot fixed and
 of the RK4 step, and (d), the rollout gradient, whose compile alone takes about 40 s.
-``--tiny`` is for the CI smoke test: tiny sizes, peers still measured.
+``--tiny``: tiny sizes, every section (the rollout gradient included), peers still measured;
+a check that every code path runs (the CI smoke test runs ``--quick``).
 """
 
 from __future__ import annotations
@@ -211,14 +212,16 @@ def bench_ctjax(params, cfg, out):
     return Q, XAD, EFF
 
 
-def _bench_gradient(params, cfg, x0, xp0, q0, dt, comp, mem, out):
-    """(d) gradient of a rollout loss / the rollout.  The robot is open-loop unstable (it
-    falls under gravity), so the rollout is closed-loop: the efforts table holds it against
-    gravity at the first state (inverse dynamics at rest) with a 20 % ripple, plus PD
-    feedback on the actuators (critically damped at 30 rad/s, gains from M̃ there:
-    ctjax.simulation.paper_pd_gains).  Every step stays in the workspace (checked below):
-    a trajectory that fails turns NaN, and NaN steps are cheap."""
-    T = cfg["rollout_steps"]
+def _rollout_problem(params, T, x0, xp0, q0, dt):
+    """The timed rollout of (d): ``(trajectory, U)``, ``trajectory(U) -> (states (T, 12),
+    converged (T,))`` from ``x0`` (12,), ``xp0`` (18,) under the efforts table ``U`` (T, 6).
+
+    The robot is open-loop unstable (it falls under gravity), so the rollout is closed-loop:
+    the table holds it against gravity at ``q0`` (inverse dynamics at rest) with a 20 %
+    ripple, plus PD feedback on the actuators (critically damped at 30 rad/s, gains from M̃
+    there: ctjax.simulation.paper_pd_gains).  Every step must stay in the workspace
+    (``tests/test_benchmark_smoke.py``): a trajectory that fails turns NaN, and NaN steps are
+    cheap."""
     hold, _ = jax.jit(fast.inverse_dynamics)(params, q0, jnp.zeros(6), jnp.zeros(6))
     kp, kd = ctjax.simulation.paper_pd_gains(params, 30.0, 1.0, q=q0)
     t_tab = jnp.arange(T) * dt
@@ -232,6 +235,20 @@ def _bench_gradient(params, cfg, x0, xp0, q0, dt, comp, mem, out):
             return (xn, xpn), (xn, ok)
         return jax.lax.scan(step, (x0, xp0), U)[1]
 
+    return trajectory, U
+
+
+def _valid_steps(xs, ok) -> int:
+    """Steps before the first unconverged or non-finite one."""
+    return int(np.sum(np.cumprod(np.asarray(ok) & np.all(np.isfinite(np.asarray(xs)), 1))))
+
+
+def _bench_gradient(params, cfg, x0, xp0, q0, dt, comp, mem, out):
+    """(d) gradient of a rollout loss (the sum of squared states of
+    :func:`_rollout_problem`'s trajectory) over the rollout itself."""
+    T = cfg["rollout_steps"]
+    trajectory, U = _rollout_problem(params, T, x0, xp0, q0, dt)
+
     def rollout_and_states(U):
         xs, ok = trajectory(U)
         return jnp.sum(xs * xs), (xs, ok)
@@ -243,7 +260,7 @@ def _bench_gradient(params, cfg, x0, xp0, q0, dt, comp, mem, out):
     # workspace check): one compile instead of two
     fwd, comp[f"rollout_{T}"] = _compile(rollout_and_states, U)
     _, (xs, ok) = fwd(U)
-    valid = int(np.sum(np.cumprod(np.asarray(ok) & np.all(np.isfinite(np.asarray(xs)), 1))))
+    valid = _valid_steps(xs, ok)
     if valid < T:
         print(f"[bench] warning: the rollout left the workspace at step {valid} of {T}; "
               "its timings are not representative", file=sys.stderr, flush=True)
@@ -504,7 +521,8 @@ def main(argv=None) -> dict:
     ap.add_argument("--quick", action="store_true",
                     help="under a minute: batch 1024 only, no rollout gradient and no single "
                          "RK4 step (what it skips is null in the JSON)")
-    ap.add_argument("--tiny", action="store_true", help="tiny sizes, for the CI smoke test")
+    ap.add_argument("--tiny", action="store_true",
+                    help="tiny sizes, every section: a check that every code path runs")
     ap.add_argument("--json", metavar="FILE", help="write the numbers to FILE (JSON)")
     ap.add_argument("--devices", type=int, default=os.cpu_count() or 1,
                     help="CPU devices to split ctjax's batches over (default: one per core; "

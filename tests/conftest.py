@@ -12,7 +12,7 @@ import pytest
 import ctjax
 
 # Heaviest files first (measured on the 2-core machine: the solver's tests ~9 min, the
-# benchmark smoke run ~3.5 min, the optimiser's derivatives ~3 min, ...), so that
+# benchmark smoke run ~1 min (was ~3.5 with --tiny), the optimiser's derivatives ~3 min, ...), so that
 # pytest-xdist (``--dist loadfile``, one file per worker at a time) starts them at once and
 # the light files fill in beside them; in collection (alphabetical) order the solver's file
 # started last and ran alone for its last ~6 min.
