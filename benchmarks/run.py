@@ -139,11 +139,15 @@ def _states(params, n: int, seed: int = 0):
     return sol.q, jnp.asarray(xad), jnp.asarray(eff)
 
 
+def _n_states(cfg) -> int:
+    """How many states a run draws (its largest batch); the first one depends on it."""
+    return max(cfg["fd_batches"] + [cfg["rk4_batch"], cfg["id_batch"]])
+
+
 # ----------------------------------------------------------------- ctjax
 def bench_ctjax(params, cfg, out):
     fd_us, rk_us, id_us, comp, mem = {}, {}, {}, {}, {}
-    nmax = max(cfg["fd_batches"] + [cfg["rk4_batch"], cfg["id_batch"]])
-    Q, XAD, EFF = _states(params, nmax)
+    Q, XAD, EFF = _states(params, _n_states(cfg))
     q, xad, eff = Q[0], XAD[0], EFF[0]
 
     # (a) forward dynamics

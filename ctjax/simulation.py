@@ -443,6 +443,7 @@ def _rollout_rows(params, x0, xp0, table_t, data, data_axes, dt, n_steps, t0, *,
     deps = (params, x0, table_t, data, dt, t0)
     block = max(1, min(block, max_steps))
     n_blocks = -(-max_steps // block)
+
     def classify(x_, xp_, ok_):
         return _classify(params, model, x_, xp_, ok_, cond_max)
 
@@ -786,10 +787,11 @@ def simulate(
     fn = _batched_rollout(axes, feedback, max_steps, block, cond_max, dynamics)
     batched_args = [params, x0, xp0, table_u, feedback_args]
 
+    nd = 1 if mesh is None else mesh.devices.size
     if chunk_size is not None:
         chunk = max(1, min(chunk_size, B))
     elif dynamics == "fast":
-        chunk = _default_chunk(B, 1 if mesh is None else mesh.devices.size)
+        chunk = _default_chunk(B, nd)
     else:
         chunk = B
     if dynamics == "reference" and len(jax.devices()) > 1:
@@ -798,9 +800,7 @@ def simulate(
             "and singularity checks call jaxlib's batched LAPACK kernels, which can then "
             "deadlock (a call that never returns); the default dynamics='fast' calls none",
             RuntimeWarning, stacklevel=2)
-    if mesh is not None:
-        nd = mesh.devices.size
-        chunk = -(-chunk // nd) * nd
+    chunk = -(-chunk // nd) * nd  # the mesh splits every chunk evenly
     outs = []
     n_chunks = -(-B // chunk)
     for c in range(n_chunks):

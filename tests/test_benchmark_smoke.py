@@ -67,7 +67,7 @@ def test_timed_rollout_stays_in_the_workspace():
     params = ctjax.Params.paper()
     cfg = bench.CONFIGS["full"]
     # the full run's first state (the states' random draws depend on how many there are)
-    Q, XAD, _ = bench._states(params, max(cfg["fd_batches"] + [cfg["rk4_batch"], cfg["id_batch"]]))
+    Q, XAD, _ = bench._states(params, bench._n_states(cfg))
     x0 = jnp.concatenate([Q[0, 18:], XAD[0]])
     T = cfg["rollout_steps"]
     trajectory, U = bench._rollout_problem(params, T, x0, Q[0, :18], Q[0], 1e-3)
