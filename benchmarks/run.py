@@ -58,7 +58,7 @@ from jax.sharding import Mesh, NamedSharding, PartitionSpec  # noqa: E402
 
 import ctjax  # noqa: E402
 from ctjax import fast  # noqa: E402
-from ctjax._config import backend_started  # noqa: E402
+from ctjax.runtime import backend_started  # noqa: E402
 
 UNAVAILABLE = "unavailable"
 
@@ -110,7 +110,7 @@ def _rows(fn, *arrays):
     """``fn`` (a function of row-batched arrays (B, ...) returning row-batched outputs) and
     ``arrays``, split over all CPU devices along B (when it divides).
 
-    ctjax runs XLA with one intra-op thread (``ctjax/_config.py``: it avoids a jaxlib
+    ctjax runs XLA with one intra-op thread (``ctjax.configure``: it avoids a jaxlib
     LAPACK deadlock), so a batch uses several cores only as several CPU devices.  Each
     device runs ``fn`` on its own rows (``shard_map``), so ctjax's in-graph chunking of
     large batches (``ctjax.fast.CHUNK``) acts per device; under plain sharding
@@ -520,6 +520,7 @@ CONFIGS = {
 
 
 def main(argv=None) -> dict:
+    ctjax.configure(cache=False)  # one XLA thread; no disk cache: compile times are measured
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--quick", action="store_true",

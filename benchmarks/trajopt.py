@@ -59,6 +59,7 @@ def batch_goals(params, problem, n, seed=0):
 
 
 def main(argv=None):
+    ctjax.configure(cache=False)  # one XLA thread; no disk cache: compile times are measured
     ap = argparse.ArgumentParser(description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--quick", action="store_true", help="the small test problem")

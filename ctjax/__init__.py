@@ -5,8 +5,7 @@ The public API is re-exported here; import ``ctjax``, not its private modules.
 Conventions (frames, coordinate order, units, body table) follow ``shared/MODEL.md``.
 """
 
-from ctjax import _config  # noqa: F401  (enables float64 before anything else)
-from ctjax._config import PrecisionError, ensure_x64
+from ctjax._version import __version__
 from ctjax.dynamics import (
     ReducedModel,
     body_jacobians,
@@ -72,6 +71,7 @@ from ctjax.optimize import (
     solve_batch,
 )
 from ctjax.params import Params, ParamsError, ParamsWarning, stack_params
+from ctjax.runtime import PrecisionError, configure, ensure_x64  # float64 before anything else
 from ctjax.trajectories import PATHS
 from ctjax.virtual_work import (
     body_accelerations,
@@ -116,7 +116,7 @@ __all__ = [
     "ACTIVE_NAMES", "BODY_NAMES", "COORD_NAMES", "PASSIVE_NAMES", "METHODS", "PATHS",
     "Params", "ParamsError", "ParamsWarning", "PrecisionError", "KinematicsError",
     "KinematicsSolution", "InverseDynamicsResult", "ReducedModel",
-    "stack_params", "ensure_x64",
+    "stack_params", "ensure_x64", "configure", "__version__",
     # geometry
     "body_poses", "body_masses", "body_inertias", "joint_points", "constraint_residual",
     "euler_to_matrix", "home_configuration",

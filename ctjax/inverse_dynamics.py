@@ -19,7 +19,6 @@ from typing import Literal, NamedTuple
 import jax
 import jax.numpy as jnp
 
-from ctjax._config import ensure_x64
 from ctjax.dynamics import coriolis_vector, gravity_vector, mass_matrix, multipliers
 from ctjax.kinematics import (
     KinematicsSolution,
@@ -29,6 +28,7 @@ from ctjax.kinematics import (
     split_jacobian,
 )
 from ctjax.params import Params
+from ctjax.runtime import ensure_x64
 from ctjax.virtual_work import generalized_inertial_forces
 
 __all__ = [

@@ -90,11 +90,11 @@ import jax.numpy as jnp
 import numpy as np
 
 from ctjax import fast
-from ctjax._config import ensure_x64
 from ctjax.geometry import home_configuration
 from ctjax.inverse_dynamics import inverse_dynamics
 from ctjax.kinematics import ACCEPT_TOL, forward_kinematics, inverse_kinematics
 from ctjax.params import Params
+from ctjax.runtime import ensure_x64
 from ctjax.simulation import DYNAMICS, STATUS_NAMES, rk4_step, rollout_adaptive
 
 __all__ = [

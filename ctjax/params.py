@@ -26,7 +26,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ctjax._config import ensure_x64
+from ctjax.runtime import ensure_x64
 
 __all__ = [
     "Params",

@@ -45,11 +45,11 @@ import jax.numpy as jnp
 import numpy as np
 
 from ctjax import fast
-from ctjax._config import ensure_x64
 from ctjax.geometry import constraint_residual
 from ctjax.integrators import carry_init, explicit_rk_stages, linear_inputs, rk4
 from ctjax.kinematics import forward_kinematics, split_jacobian
 from ctjax.params import Params
+from ctjax.runtime import ensure_x64
 from ctjax.virtual_work import forward_dynamics
 
 __all__ = [

@@ -139,6 +139,7 @@ def convergence(params, adjusted, args, t_end: float) -> list[dict]:
 
 
 def main(argv=None) -> int:
+    ctjax.configure()  # compilation cache, one XLA thread (ctjax/runtime.py)
     args = parse_args(argv)
     # Measured: with asynchronous CPU dispatch this script hung for good, twice in five
     # runs, on a 2-core machine, in np.asarray of an inverse_dynamics_path result while

@@ -44,6 +44,7 @@ SMALL = TrajOptProblem(T=0.15, n_intervals=3, dt=0.05, goal_shift=(0.01, 0.005, 
 
 
 def main(argv: list[str] | None = None) -> dict:
+    ctjax.configure()  # compilation cache, one XLA thread (ctjax/runtime.py)
     ap = argparse.ArgumentParser(description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--output", type=Path, required=True, help="output folder")

@@ -92,6 +92,7 @@ def batch_example(params, folder: Path, batch: int, duration: float, dt: float,
 
 
 def main(argv: list[str] | None = None) -> int:
+    ctjax.configure()  # compilation cache, one XLA thread (ctjax/runtime.py)
     ap = argparse.ArgumentParser(description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--output", type=Path, required=True, help="output folder")

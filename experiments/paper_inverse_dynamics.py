@@ -66,6 +66,7 @@ def run_path(params: ctjax.Params, path: str, t: np.ndarray, out: Path) -> dict:
 
 
 def main(argv: list[str] | None = None) -> int:
+    ctjax.configure()  # compilation cache, one XLA thread (ctjax/runtime.py)
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--output", type=Path, required=True, help="results folder (created)")
     ap.add_argument("--params", type=Path, default=None, help="JSON/TOML parameter overrides")

@@ -48,6 +48,7 @@ def grid_for(h: float) -> dict[str, np.ndarray]:
 
 
 def main(argv: list[str] | None = None) -> int:
+    ctjax.configure()  # compilation cache, one XLA thread (ctjax/runtime.py)
     parser = argparse.ArgumentParser(description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--output", type=Path, required=True, help="output folder")

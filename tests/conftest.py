@@ -11,6 +11,10 @@ import pytest
 
 import ctjax
 
+# The test run uses ctjax's runtime policy, as the command line does: compiled programs shared
+# through the on-disk cache (across test files, workers and runs), one XLA intra-op thread.
+ctjax.configure()
+
 # Heaviest files first (measured on the 2-core machine: the solver's tests ~9 min, the
 # benchmark smoke run ~1 min (was ~3.5 with --tiny), the optimiser's derivatives ~3 min, ...), so that
 # pytest-xdist (``--dist loadfile``, one file per worker at a time) starts them at once and

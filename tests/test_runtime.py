@@ -1,7 +1,9 @@
-"""Runtime policy of ``ctjax._config``: one XLA CPU intra-op thread, so that jaxlib 0.10's
-batched LAPACK kernels cannot deadlock (see the module docstring of ``ctjax/_config.py``).
+"""Runtime policy (``ctjax/runtime.py``): importing ctjax changes nothing but float64;
+``ctjax.configure()`` sets one XLA CPU intra-op thread, so that jaxlib's batched LAPACK kernels
+cannot deadlock, and keeps compiled programs in an on-disk cache that a corrupt entry cannot
+break.
 
-Both tests run a fresh interpreter, because the thread count is fixed when JAX creates its
+These tests run fresh interpreters, because the thread count is fixed when JAX creates its
 CPU client, once per process."""
 
 from __future__ import annotations
@@ -10,12 +12,15 @@ import os
 import subprocess
 import sys
 import textwrap
+from pathlib import Path
 
 # Two independent batched 18x18 solves per call, 200 calls.  Without PJRT_NPROC=1 this program
-# never finished within 40 s in 6 runs out of 6 on the 2-core development machine (it takes
-# under 1 s when it does finish), so the limit below separates a deadlock from slowness.
+# never finished within 40 s in 6 runs out of 6 on the 2-core development machine with jaxlib
+# 0.10 (it takes under 1 s when it does finish), so the limit below separates a deadlock from
+# slowness.
 DEADLOCK_PROGRAM = textwrap.dedent("""
-    import ctjax  # noqa: F401  (must come first: it sets PJRT_NPROC)
+    import ctjax
+    ctjax.configure(cache=False)
     import jax, jax.numpy as jnp
 
     @jax.jit
@@ -33,21 +38,60 @@ DEADLOCK_PROGRAM = textwrap.dedent("""
 LIMIT_S = 120  # compile ~1 s, run < 1 s; 120 s allows for a loaded CI machine
 
 
-def _clean_env() -> dict[str, str]:
-    return {k: v for k, v in os.environ.items() if k not in ("PJRT_NPROC", "NPROC")}
+def _clean_env(**extra: str) -> dict[str, str]:
+    env = {k: v for k, v in os.environ.items() if k not in ("PJRT_NPROC", "NPROC", "XLA_FLAGS", "CTJAX_CACHE_DIR")}
+    return env | extra
 
 
-def test_import_sets_one_intra_op_thread_unless_the_user_chose():
-    code = "import ctjax, os; print(os.environ['PJRT_NPROC'])"
-    out = subprocess.run([sys.executable, "-c", code], env=_clean_env(), capture_output=True, text=True, check=True)
-    assert out.stdout.strip() == "1"
-    mine = subprocess.run([sys.executable, "-c", code], env=_clean_env() | {"PJRT_NPROC": "3"},
-                          capture_output=True, text=True, check=True)
-    assert mine.stdout.strip() == "3"
+def _python(code: str, **env: str) -> str:
+    out = subprocess.run([sys.executable, "-c", code], env=_clean_env(**env), capture_output=True, text=True,
+                         timeout=LIMIT_S)
+    assert out.returncode == 0, out.stderr[-3000:]
+    return out.stdout.strip()
+
+
+def test_import_leaves_the_runtime_alone_and_configure_sets_it_unless_the_user_chose():
+    code = "import os, ctjax; print(os.environ.get('PJRT_NPROC'), os.environ.get('XLA_FLAGS'))"
+    assert _python(code) == "None None"  # import: nothing but float64
+    code = "import os, ctjax; ctjax.configure(cache=False); print(os.environ['PJRT_NPROC'])"
+    assert _python(code) == "1"
+    assert _python(code, PJRT_NPROC="3") == "3"
+
+
+def test_import_enables_float64():
+    assert _python("import ctjax, jax.numpy as jnp; print(jnp.zeros(2).dtype)") == "float64"
 
 
 def test_batched_lapack_solves_do_not_deadlock():
-    out = subprocess.run([sys.executable, "-c", DEADLOCK_PROGRAM], env=_clean_env(), capture_output=True,
-                         text=True, timeout=LIMIT_S)
-    assert out.returncode == 0, out.stderr[-2000:]
-    assert out.stdout.strip() == "done"
+    assert _python(DEADLOCK_PROGRAM) == "done"
+
+
+# One small ctjax program run twice in fresh processes with the cache in ``tmp_path``.
+CACHED_PROGRAM = textwrap.dedent("""
+    import ctjax, jax, jax.numpy as jnp
+    folder = ctjax.configure()
+    p = ctjax.Params.paper()
+    xa = jnp.array([0.1, -0.05, 0.0, 0.36, 0.38, 0.34])
+    sol = jax.jit(ctjax.forward_kinematics)(p, xa)
+    print(folder, repr(float(sol.q[1])), bool(sol.converged))
+""")
+
+
+def test_cache_location_follows_the_environment(tmp_path):
+    code = "import ctjax; print(ctjax.configure())"
+    assert _python(code, CTJAX_CACHE_DIR=str(tmp_path / "c")) == str(tmp_path / "c")
+    assert _python(code, CTJAX_CACHE_DIR="off") == "None"
+    assert _python(code, XDG_CACHE_HOME=str(tmp_path / "x")) == str(tmp_path / "x" / "ctjax")
+
+
+def test_a_corrupt_cache_entry_is_recompiled_not_trusted(tmp_path):
+    cache = tmp_path / "cache"
+    first = _python(CACHED_PROGRAM, CTJAX_CACHE_DIR=str(cache), PYTHONWARNINGS="ignore")
+    entries = [p for p in Path(cache).rglob("*") if p.is_file()]
+    assert entries, "the first run wrote no cache entry"
+    for p in entries:  # every entry: truncated garbage of the same name
+        p.write_bytes(b"\x00corrupt" * 3)
+    second = _python(CACHED_PROGRAM, CTJAX_CACHE_DIR=str(cache), PYTHONWARNINGS="ignore")
+    assert second == first  # same folder, bit-identical answer, converged
+    third = _python(CACHED_PROGRAM, CTJAX_CACHE_DIR=str(cache), PYTHONWARNINGS="ignore")
+    assert third == first

@@ -14,6 +14,8 @@ import pkgutil
 import sys
 import warnings
 
+from ctjax import runtime
+from ctjax._version import __version__
 from ctjax.io import InputError
 from ctjax.kinematics import KinematicsError
 from ctjax.params import ParamsError
@@ -38,6 +40,7 @@ def build_parser() -> argparse.ArgumentParser:
         description="Differentiable kinematics and dynamics of the CT-3RPRS parallel robot "
         "(SI units throughout; conventions of shared/MODEL.md).",
     )
+    parser.add_argument("--version", action="version", version=f"ctjax {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
     for mod in _commands():
         p = sub.add_parser(mod.COMMAND, help=mod.HELP, description=mod.__doc__,
@@ -50,6 +53,7 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
+    runtime.configure()  # compiled programs cached on disk, one XLA thread (ctjax/runtime.py)
     # Warnings are for the user here: one line each, without source excerpts.
     warnings.formatwarning = lambda msg, cat, *_a, **_k: f"ctjax {args.command}: warning: {msg}\n"
     try:
