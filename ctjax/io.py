@@ -46,7 +46,7 @@ import numpy as np
 __all__ = [
     "InputError", "OutputError", "MAX_CONFIG_BYTES", "MAX_CONFIG_DEPTH",
     "atomic_path", "check_output", "remove_temporaries", "format_number",
-    "iter_table", "read_table", "write_table", "open_table", "read_json", "read_toml",
+    "iter_table", "read_header", "read_table", "write_table", "open_table", "read_json", "read_toml",
     "write_json",
 ]
 
@@ -420,6 +420,19 @@ def iter_table(
             raise InputError(f"{path}: no data rows after the header")
         if rows:
             yield flush()
+
+
+def read_header(path: str | Path) -> list[str]:
+    """The header row of a CSV (names stripped), read as strictly as :func:`iter_table`."""
+    path = Path(path)
+    if not path.is_file():
+        raise InputError(f"{path}: no such file" if _stat(path) is None else f"{path}: not a regular file")
+    with path.open("rb") as fh:
+        try:
+            row = next(csv.reader(_decoded_lines(fh, path)), [])
+        except csv.Error as exc:
+            raise InputError(f"{path}: line 1: {exc}") from None
+    return [h.strip() for h in row]
 
 
 def read_table(

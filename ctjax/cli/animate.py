@@ -8,29 +8,39 @@ efforts T1..3 (N m) and F1..3 (N) are present they are drawn as strip charts bes
 the robot.  The condition number of J_p along the motion (the singularity map) is
 always drawn, and a warning is printed if it exceeds --cond-max.
 
-The motion is subsampled to --fps frames per second of motion time.  Nothing is
-written unless every row assembles and every frame renders.
+The motion is subsampled to --fps frames per second of motion time; more than
+MAX_FRAMES (10^5) frames are refused before rendering.  Nothing is written unless
+every row assembles and every frame renders.
 
 Example:
   ctjax paper-path eq42 --output x.csv
   ctjax inverse-dynamics --input x.csv --output eff.csv
-  ctjax animate eff.csv --output motion.gif
+  ctjax animate --input eff.csv --output motion.gif
+
+(The input as a positional argument, `ctjax animate eff.csv`, is the deprecated spelling.)
 """
 
 from __future__ import annotations
 
 import argparse
-import csv
+import sys
 from pathlib import Path
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ctjax.cli._common import add_params_option, load_params
+from ctjax.cli._common import (
+    MAX_DPI,
+    MAX_FRAMES,
+    add_params_option,
+    load_params,
+    number,
+    positive_float,
+)
 from ctjax.geometry import ACTIVE_NAMES, COORD_NAMES, constraint_residual
 from ctjax.inverse_dynamics import follow_path
-from ctjax.io import InputError, read_table
+from ctjax.io import InputError, check_output, read_header, read_table
 from ctjax.workspace import COND_MAX, singularity_warning
 
 COMMAND = "animate"
@@ -41,25 +51,25 @@ CLOSURE_TOL = 1e-6  # m: stored coordinates (17 digits) close the loop far bette
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("motion", type=Path, metavar="RESULT.csv",
+    p.add_argument("--input", type=Path, metavar="RESULT.csv", default=None,
                    help="CSV with t and either the 24 coordinates or the 6 actuators")
+    p.add_argument("motion", type=Path, metavar="RESULT.csv", nargs="?", default=None,
+                   help=argparse.SUPPRESS)  # deprecated spelling of --input
     add_params_option(p)
     p.add_argument("--output", required=True, type=Path, metavar="motion.gif",
                    help=".gif (Pillow) or .mp4 (needs ffmpeg)")
-    p.add_argument("--fps", type=float, default=20.0,
+    p.add_argument("--fps", type=positive_float, default=20.0,
                    help="frames per second of motion time (default 20)")
-    p.add_argument("--dpi", type=int, default=80, help="resolution (default 80)")
-    p.add_argument("--cond-max", type=float, default=COND_MAX,
-                   help=f"warn above this cond(J_p) (default {COND_MAX:g})")
-    p.add_argument("--quiet", action="store_true", help="no progress line")
+    p.add_argument("--dpi", type=number(int, low=1, high=MAX_DPI, name="int"), default=80,
+                   help=f"resolution (default 80, at most {MAX_DPI})")
+    p.add_argument("--cond-max", type=number(float, low=1.0, name="float"), default=COND_MAX,
+                   help=f"warn above this cond(J_p) (default {COND_MAX:g}, at least 1)")
+    p.add_argument("--quiet", action="store_true", help="no progress line, nothing on stdout")
 
 
 def read_motion(params, path: Path):
     """``(t (T,), q (T, 24), efforts (T, 6) or None)`` from a motion CSV (see module doc)."""
-    if not path.is_file():
-        raise InputError(f"{path}: no such file")
-    with path.open(newline="") as fh:
-        header = [h.strip() for h in next(csv.reader(fh), [])]
+    header = read_header(path)
     has_q = all(c in header for c in COORD_NAMES)
     has_xa = all(c in header for c in ACTIVE_NAMES)
     if "t" not in header or not (has_q or has_xa):
@@ -106,11 +116,24 @@ def _residuals(params, q):
 def run(args: argparse.Namespace) -> int:
     from ctjax.plots.animation import animate_motion, print_progress, writer_for
 
+    if args.motion is not None:
+        if args.input is not None:
+            raise ValueError(f"give the motion once: --input {args.input} or {args.motion}, not both")
+        note = "the motion CSV as a positional argument is deprecated; use --input"
+        print(f"ctjax animate: warning: {note}", file=sys.stderr)
+        args.input = args.motion
+    if args.input is None:
+        raise ValueError("give the motion CSV: --input RESULT.csv")
+    args.motion = args.input
+    writer_for(args.output, args.fps)  # check the format first
+    check_output(args.output, inputs=[("--input", args.input), ("--params", args.params)])
     params = load_params(args.params)
-    writer_for(args.output, args.fps if args.fps > 0 else 1.0)  # check the format first
-    if not args.fps > 0:
-        raise ValueError(f"--fps must be positive, got {args.fps}")
     t, q, eff = read_motion(params, args.motion)
+    frames = (float(t[-1]) - float(t[0])) * args.fps + 1
+    if frames > MAX_FRAMES:
+        raise ValueError(f"--fps {args.fps:g}: {args.input} spans {float(t[-1] - t[0]):.4g} s, which "
+                         f"would take {frames:.4g} frames, more than the limit of {MAX_FRAMES:g}; "
+                         "use a lower --fps")
     cond = singularity_warning(params, q, args.cond_max, t=t, what=str(args.motion))
     n = animate_motion(params, t, q, args.output, efforts=eff, cond=cond,
                        cond_max=args.cond_max, fps=args.fps, dpi=args.dpi,

@@ -9,20 +9,25 @@ error (no image is written); actuators outside the limits of the parameters
 --cond-max) give a warning.
 
 Example:
-  ctjax draw --actuators 0.1,0,-0.1,0.33,0.36,0.40 --output robot.png
+  ctjax draw --actuators 0.1 0 -0.1 0.33 0.36 0.40 --output robot.png
+
+(The comma-separated --actuators 0.1,0,... is the deprecated spelling.)
 """
 
 from __future__ import annotations
 
 import argparse
+import os
+import stat
 import warnings
 from pathlib import Path
 
 import numpy as np
 
-from ctjax.cli._common import add_params_option, load_params
+from ctjax.cli._common import add_params_option, add_vector, finite_float, load_params, number
 from ctjax.geometry import ACTIVE_NAMES
 from ctjax.inverse_dynamics import follow_path
+from ctjax.io import check_output
 from ctjax.kinematics import KinematicsError
 from ctjax.workspace import COND_MAX, singularity_warning, within_limits
 
@@ -33,38 +38,34 @@ HELP = "3D drawing of the robot at given actuators (PNG)"
 # compiled once per number of rows (draw and animate use it).
 
 
-def parse_vector(text: str, n: int, what: str) -> np.ndarray:
-    """Comma-separated floats -> (n,); ValueError naming ``what`` otherwise."""
-    try:
-        v = np.array([float(s) for s in text.split(",")], dtype=float)
-    except ValueError:
-        raise ValueError(f"{what}: {text!r} is not {n} comma-separated numbers") from None
-    if v.shape != (n,) or not np.isfinite(v).all():
-        raise ValueError(f"{what}: expected {n} finite comma-separated numbers, got {text!r}")
-    return v
-
-
 def add_arguments(p: argparse.ArgumentParser) -> None:
     add_params_option(p)
-    p.add_argument("--actuators", default="0,0,0,0.35,0.35,0.35",
-                   metavar="beta1,beta2,beta3,b1,b2,b3",
-                   help="actuator values, rad and m (default: the home pose, b = 0.35 m; "
-                   "write --actuators=-0.1,... when the first is negative)")
-    p.add_argument("--cond-max", type=float, default=COND_MAX,
-                   help=f"warn above this cond(J_p) (default {COND_MAX:g})")
-    p.add_argument("--elev", type=float, default=18.0, help="view elevation, degrees")
-    p.add_argument("--azim", type=float, default=-60.0, help="view azimuth, degrees")
+    add_vector(p, "--actuators", ("BETA1", "BETA2", "BETA3", "B1", "B2", "B3"),
+               default=[0.0, 0.0, 0.0, 0.35, 0.35, 0.35],
+               help="actuator values, rad and m (default: the home pose, b = 0.35 m)")
+    p.add_argument("--cond-max", type=number(float, low=1.0, name="float"), default=COND_MAX,
+                   help=f"warn above this cond(J_p) (default {COND_MAX:g}, at least 1)")
+    p.add_argument("--elev", type=finite_float, default=18.0, help="view elevation, degrees")
+    p.add_argument("--azim", type=finite_float, default=-60.0, help="view azimuth, degrees")
     p.add_argument("--output", required=True, type=Path, metavar="robot.png",
                    help="PNG to write (only if the robot assembles)")
+
+
+def _is_device(path: Path) -> bool:
+    try:
+        return stat.S_ISCHR(os.stat(path).st_mode)
+    except OSError:
+        return False
 
 
 def run(args: argparse.Namespace) -> int:
     from ctjax.plots.robot import plot_robot
 
-    params = load_params(args.params)
-    xa = parse_vector(args.actuators, 6, "--actuators")
-    if args.output.suffix.lower() != ".png":
+    xa = np.asarray(args.actuators, dtype=float)
+    if args.output.suffix.lower() != ".png" and not _is_device(args.output):
         raise ValueError(f"--output {args.output}: must be a .png file")
+    check_output(args.output, inputs=[("--params", args.params)])
+    params = load_params(args.params)
     sol = follow_path(params, xa[None])
     if not bool(np.asarray(sol.converged)[0]):
         raise KinematicsError(

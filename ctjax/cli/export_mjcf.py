@@ -15,8 +15,8 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from ctjax.cli._common import add_params_option, load_params
-from ctjax.io import atomic_path
+from ctjax.cli._common import add_params_option, load_params, positive_float
+from ctjax.io import atomic_path, check_output
 
 COMMAND = "export-mjcf"
 HELP = "write the robot as a MuJoCo MJCF model (XML)"
@@ -26,12 +26,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     add_params_option(p)
     p.add_argument("--output", required=True, type=Path, metavar="robot.xml",
                    help="MJCF file to write")
-    p.add_argument("--timestep", type=float, default=1e-4, metavar="S",
+    p.add_argument("--timestep", type=positive_float, default=1e-4, metavar="S",
                    help="simulation time step, s (default 1e-4)")
     p.add_argument("--integrator", default="RK4",
                    choices=("RK4", "Euler", "implicit", "implicitfast"),
                    help="MuJoCo integrator (default RK4)")
-    p.add_argument("--min-moment", type=float, default=1e-9, metavar="KGM2",
+    p.add_argument("--min-moment", type=positive_float, default=1e-9, metavar="KGM2",
                    help="floor for principal moments of inertia, kg m^2 (default 1e-9)")
 
 
@@ -40,10 +40,7 @@ def run(args: argparse.Namespace) -> int:
 
     from ctjax.bridges.mujoco_bridge import build_mjcf
 
-    if not args.timestep > 0:
-        raise ValueError(f"--timestep must be > 0 s, got {args.timestep}")
-    if not args.min_moment > 0:
-        raise ValueError(f"--min-moment must be > 0 kg m^2, got {args.min_moment}")
+    check_output(args.output, inputs=[("--params", args.params)])
     params = load_params(args.params)
     xml = build_mjcf(params, timestep=args.timestep, integrator=args.integrator,
                      min_moment=args.min_moment)

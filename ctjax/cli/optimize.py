@@ -1,8 +1,8 @@
-"""Minimum-effort motion to a goal pose of the platform Q (issue 5).
+"""Minimum-effort motion to a goal pose of the platform Q.
 
 Starts at rest at the MODEL.md home pose (b = --b-start m, beta = 0) and reaches, at
---T s and at rest, the pose of Q shifted by --goal DX DY DZ (m, world axes, y up) from
-home with Euler angles --angles PSI THETA PHI (rad), minimising the integral of
+--horizon s and at rest, the pose of Q shifted by --goal DX DY DZ (m, world axes, y up)
+from home with Euler angles --orientation PSI THETA PHI (rad), minimising the integral of
 T1^2 + T2^2 + T3^2 + 0.01 (F1^2 + F2^2 + F3^2) (N m, N) with efforts piecewise linear on
 --intervals intervals, the limits b_min <= b_i <= b_max, |beta_i| <= beta_max (from
 --params) at every node, and the dynamics integrated by RK4 with step --dt s.
@@ -18,22 +18,35 @@ history.csv (per iteration: cost, violation, ...), efforts.png, motion.png,
 convergence.png and summary.json (cost, max_violation, iterations, compile_s, solve_s,
 method, converged, the goal, the final pose error of a fine re-simulation).  A goal
 outside the workspace is an error (exit 2, nothing written); limits that cannot be met
-end with exit 2 and a message, with the best point found saved.
+end with exit 2 and a message, with the best point found saved.  Every numeric option
+is checked (finite, in range) while the command line is read; --b-start must lie within
+[b_min, b_max]; a horizon of more than MAX_STEPS RK4 steps, or a dense KKT system of
+more than MAX_MEMORY_BYTES, is refused before anything is compiled.  (--angles and --T
+are the deprecated spellings of --orientation and --horizon.)
 """
 
 from __future__ import annotations
 
 import argparse
-import json
 import time
 from pathlib import Path
 
 import jax
 import numpy as np
 
-from ctjax.cli._common import add_params_option, load_params
+from ctjax.cli._common import (
+    MAX_MEMORY_BYTES,
+    add_alias,
+    add_params_option,
+    add_vector,
+    check_steps,
+    finite_float,
+    load_params,
+    positive_float,
+    positive_int,
+)
 from ctjax.geometry import ACTIVE_NAMES, PASSIVE_NAMES
-from ctjax.io import atomic_path, write_table
+from ctjax.io import check_output, write_json, write_table
 from ctjax.optimize import (
     SolverOptions,
     TrajOptError,
@@ -50,29 +63,40 @@ COMMAND = "optimize"
 HELP = "minimum-effort efforts to reach a goal pose of Q at rest (ctjax solver or IPOPT)"
 
 EFFORT_NAMES = ("T1", "T2", "T3", "F1", "F2", "F3")
+OUTPUT_FILES = ("efforts.csv", "nodes.csv", "motion.csv", "history.csv", "efforts.png",
+                "motion.png", "convergence.png", "summary.json")
+
+
+def kkt_bytes(n_intervals: int) -> int:
+    """Estimated size of the solver's dense KKT matrix: (18 + 12 + 12) (n + 1) rows of float64."""
+    return 8 * (42 * (n_intervals + 1)) ** 2
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     d = TrajOptProblem()
-    p.add_argument("--goal", nargs=3, type=float, metavar=("DX", "DY", "DZ"),
-                   default=list(d.goal_shift), help="shift of Q from home, m (default "
-                   f"{' '.join(map(str, d.goal_shift))})")
-    p.add_argument("--angles", nargs=3, type=float, metavar=("PSI", "THETA", "PHI"),
-                   default=list(d.goal_angles), help="Euler angles of Q at the goal, rad "
-                   f"(default {' '.join(map(str, d.goal_angles))})")
-    p.add_argument("--T", type=float, default=d.T, help=f"horizon, s (default {d.T})")
-    p.add_argument("--intervals", type=int, default=d.n_intervals,
+    add_vector(p, "--goal", ("DX", "DY", "DZ"), default=list(d.goal_shift),
+               help="shift of Q from home, m (default "
+               f"{' '.join(map(str, d.goal_shift))})")
+    add_vector(p, "--orientation", ("PSI", "THETA", "PHI"), default=list(d.goal_angles),
+               help="Euler angles of Q at the goal, rad "
+               f"(default {' '.join(map(str, d.goal_angles))})")
+    add_alias(p, "--angles", "--orientation", "orientation", nargs=3, type=finite_float,
+              metavar=("PSI", "THETA", "PHI"))
+    p.add_argument("--horizon", type=positive_float, default=d.T, metavar="S",
+                   help=f"horizon, s (default {d.T})")
+    add_alias(p, "--T", "--horizon", "horizon", type=positive_float)
+    p.add_argument("--intervals", type=positive_int, default=d.n_intervals,
                    help=f"control intervals = shooting segments (default {d.n_intervals})")
-    p.add_argument("--dt", type=float, default=d.dt, help=f"RK4 step, s (default {d.dt})")
-    p.add_argument("--b-start", type=float, default=d.b_start,
-                   help=f"b_i of the home start pose, m (default {d.b_start})")
+    p.add_argument("--dt", type=positive_float, default=d.dt, help=f"RK4 step, s (default {d.dt})")
+    p.add_argument("--b-start", type=positive_float, default=d.b_start,
+                   help=f"b_i of the home start pose, m, within [b_min, b_max] (default {d.b_start})")
     p.add_argument("--method", choices=("jax", "ipopt"), default="jax",
                    help="ctjax's own solver (default) or CasADi + IPOPT")
     p.add_argument("--ipopt-hessian", choices=("exact", "limited-memory"), default=None,
                    help="with --method ipopt: CasADi's exact second derivatives (default) "
                    "or IPOPT's L-BFGS approximation (much cheaper iterations on the full "
                    "problem)")
-    p.add_argument("--max-iter", type=int, default=None,
+    p.add_argument("--max-iter", type=positive_int, default=None,
                    help="iteration limit (ctjax: trial points, accepted or not, default "
                    "150; IPOPT: iterations, default 500)")
     p.add_argument("--dynamics", choices=("fast", "reference"), default=None,
@@ -84,7 +108,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    "linear convergence), or Gauss-Newton then, once the violation is below "
                    "1e-3, the exact Lagrangian Hessian (a few Newton steps at the end, each "
                    "a reverse-mode pass through the rollouts; slower on the full problem)")
-    p.add_argument("--quiet", action="store_true", help="no per-iteration progress")
+    p.add_argument("--quiet", action="store_true",
+                   help="no per-iteration progress, nothing on stdout")
     add_params_option(p)
     p.add_argument("--output", required=True, type=Path, metavar="DIR",
                    help="output folder (created)")
@@ -138,10 +163,24 @@ def run(args: argparse.Namespace) -> int:
     args.ipopt_hessian = args.ipopt_hessian or "exact"
     args.dynamics = args.dynamics or "fast"
     args.hessian = args.hessian or "gauss-newton"
+    check_steps("the horizon", args.horizon, args.dt)
+    if kkt_bytes(args.intervals) > MAX_MEMORY_BYTES:
+        raise ValueError(f"--intervals {args.intervals}: the solver's dense KKT system would take about "
+                         f"{kkt_bytes(args.intervals) / 2**30:.3g} GiB, more than the limit of "
+                         f"{MAX_MEMORY_BYTES / 2**30:g} GiB; use fewer intervals")
+    check_output(args.output, inputs=[("--params", args.params)], files=OUTPUT_FILES)
     params = load_params(args.params)
-    problem = TrajOptProblem(T=args.T, n_intervals=args.intervals, dt=args.dt,
-                             b_start=args.b_start, goal_shift=tuple(args.goal),
-                             goal_angles=tuple(args.angles))
+    try:
+        problem = TrajOptProblem(T=args.horizon, n_intervals=args.intervals, dt=args.dt,
+                                 b_start=args.b_start, goal_shift=tuple(args.goal),
+                                 goal_angles=tuple(args.orientation))
+    except ValueError as exc:
+        raise ValueError(f"--horizon {args.horizon:g} / --intervals {args.intervals} / --dt {args.dt:g}: "
+                         f"{exc}") from None
+    b_lo, b_hi = (float(v) for v in problem.limits(params)[:2])
+    if not b_lo <= args.b_start <= b_hi:
+        raise ValueError(f"--b-start {args.b_start:g}: outside the stroke limits [{b_lo:g}, {b_hi:g}] m "
+                         "of the parameters")
     pose = goal_pose(params, problem)
     try:
         xa_goal = check_goal(params, problem)
@@ -190,8 +229,7 @@ def run(args: argparse.Namespace) -> int:
     }
     if "status" in r:
         summary["ipopt_status"] = r["status"]
-    with atomic_path(out / "summary.json") as tmp:
-        tmp.write_text(json.dumps(summary, indent=2))
+    write_json(out / "summary.json", summary)
     print(f"{args.method}: cost {r['cost']:.6g}, max violation {r['violation']:.2e}, "
           f"{r['iterations']} iterations, compile {r['compile_s']:.1f} s, solve "
           f"{r['solve_s']:.2f} s; wrote {out}")

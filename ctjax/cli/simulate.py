@@ -1,6 +1,6 @@
 """Forward-dynamics simulation of the reduced model (Eq. 36) from tabulated efforts.
 
-  ctjax simulate --efforts E.csv [--initial S0.json] [--params P] [--dt 0.001] --output S.csv
+  ctjax simulate --input E.csv [--initial S0.json] [--params P] [--dt 0.001] --output S.csv
 
 E.csv has columns t, T1, T2, T3, F1, F2, F3 (s; N m about the beta axes, N along the
 rails), linearly interpolated between rows; the simulation starts at the first row's t
@@ -18,7 +18,9 @@ passive coordinates (xQ..ad3, MODEL.md names) and a status column.  A run that f
 (singular configuration, kinematics not converged, non-finite state) keeps every row
 up to the failure: those rows say "ok" and the last one names the reason; the command
 then prints the reason and the time and exits with status 1 (the file is still
-written atomically).
+written atomically).  A run of more than MAX_STEPS (10^7) steps, or whose results
+would take more than MAX_MEMORY_BYTES (4 GiB), is refused before anything is compiled.
+(--efforts is the deprecated spelling of --input.)
 
   ctjax simulate --paper eq42 --output DIR [--quick]
 
@@ -30,15 +32,14 @@ writes fig10/11/12 PNGs and CSVs and summary.json (growth rate, tracking error) 
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 from pathlib import Path
 
 import numpy as np
 
-from ctjax.cli._common import add_params_option, load_params
+from ctjax.cli._common import add_alias, add_params_option, check_steps, load_params, positive_float
 from ctjax.geometry import ACTIVE_NAMES, PASSIVE_NAMES
-from ctjax.io import InputError, read_table, write_table
+from ctjax.io import InputError, check_output, read_json, read_table, write_table
 from ctjax.simulation import DYNAMICS
 from ctjax.trajectories import PATHS
 from ctjax.workspace import singularity_warning
@@ -51,22 +52,26 @@ EFFORT_NAMES = ("T1", "T2", "T3", "F1", "F2", "F3")
 RATE_NAMES = tuple("d" + n for n in ACTIVE_NAMES)
 STATE_NAMES = (*ACTIVE_NAMES, *RATE_NAMES)
 DEFAULT_B = 0.35  # m: home pose of MODEL.md
+# float64 values kept per step: t, state (12), passive coordinates (18), residual, valid
+BYTES_PER_STEP = 8 * (1 + 12 + 18 + 2)
+PAPER_FILES = ("fig10_link_angles.csv", "fig11_planes.csv", "fig12_efforts.csv", "summary.json")
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--efforts", type=Path, metavar="E.csv",
+    p.add_argument("--input", dest="efforts", type=Path, metavar="E.csv",
                    help="efforts: columns t, " + ", ".join(EFFORT_NAMES) + " (s, N m, N)")
+    add_alias(p, "--efforts", "--input", "efforts", type=Path, metavar="E.csv")
     p.add_argument("--initial", type=Path, metavar="S0.json", default=None,
                    help="initial state, keys " + ", ".join(STATE_NAMES) + " (rad, m, rad/s, "
                    "m/s); missing keys: rest at home with b = 0.35 m")
     add_params_option(p)
-    p.add_argument("--dt", type=float, default=0.001,
+    p.add_argument("--dt", type=positive_float, default=None,
                    help="RK4 step in s (default 0.001; with --paper 0.002)")
     p.add_argument("--output", required=True, type=Path, metavar="S.csv|DIR",
                    help="output CSV (or, with --paper, the output folder)")
     p.add_argument("--paper", choices=sorted(PATHS), default=None,
                    help="run the paper's inverse-then-forward pipeline (Fig. 9-12) along "
-                   "this path (eq42 is the paper's) instead of --efforts")
+                   "this path (eq42 is the paper's) instead of --input")
     p.add_argument("--quick", action="store_true",
                    help="with --paper: 2 s horizon and dt = 0.005 s (a smoke run)")
     p.add_argument("--dynamics", choices=DYNAMICS, default="fast",
@@ -76,12 +81,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 def read_initial(path: Path) -> np.ndarray:
     """Initial state (12,) from a JSON object with keys beta1..db3 (missing: home, rest)."""
-    if not path.is_file():
-        raise InputError(f"{path}: no such file")
-    try:
-        data = json.loads(path.read_text())
-    except json.JSONDecodeError as exc:
-        raise InputError(f"{path}: not valid JSON: {exc}") from None
+    data = read_json(path, "--initial")
     if not isinstance(data, dict):
         raise InputError(f"{path}: must hold a JSON object with keys {list(STATE_NAMES)}")
     unknown = sorted(set(data) - set(STATE_NAMES))
@@ -101,22 +101,27 @@ def run(args: argparse.Namespace) -> int:
     if args.paper is not None:
         return _run_paper(args)
     if args.efforts is None:
-        raise ValueError("give --efforts E.csv (or --paper eq42 for the Fig. 9-12 pipeline)")
-    if not (args.dt > 0 and np.isfinite(args.dt)):
-        raise ValueError(f"--dt must be a positive number of seconds, got {args.dt}")
+        raise ValueError("give --input E.csv (or --paper eq42 for the Fig. 9-12 pipeline)")
+    if args.quick:
+        raise ValueError("--quick applies to --paper only")
+    dt = 0.001 if args.dt is None else args.dt
+    check_output(args.output, inputs=[("--input", args.efforts), ("--initial", args.initial),
+                                      ("--params", args.params)])
     import jax
 
     from ctjax.kinematics import KinematicsError, forward_kinematics
     from ctjax.simulation import STATUS_NAMES, STATUS_OK, simulate
 
     params = load_params(args.params)
+    x0 = read_initial(args.initial) if args.initial is not None else np.concatenate(
+        [np.zeros(3), np.full(3, DEFAULT_B), np.zeros(6)])
     table = read_table(args.efforts, ("t", *EFFORT_NAMES))
     t = table["t"]
     if len(t) < 2:
         raise InputError(f"{args.efforts}: needs at least two rows (a start and an end time)")
     u = np.column_stack([table[n] for n in EFFORT_NAMES])
-    x0 = read_initial(args.initial) if args.initial is not None else np.concatenate(
-        [np.zeros(3), np.full(3, DEFAULT_B), np.zeros(6)])
+    duration = float(t[-1] - t[0])
+    n_steps = check_steps(f"the simulation of {args.efforts}", duration, dt, bytes_per_step=BYTES_PER_STEP)
     sol = jax.jit(forward_kinematics)(params, x0[:6])
     if not bool(sol.converged):
         where = args.initial if args.initial is not None else "the default initial state"
@@ -124,9 +129,7 @@ def run(args: argparse.Namespace) -> int:
             f"{where}: the robot does not assemble at actuators "
             f"{dict(zip(ACTIVE_NAMES, np.round(x0[:6], 6).tolist(), strict=True))} "
             f"(loop-closure residual {float(sol.residual):.3e} m); no output written")
-    duration = float(t[-1] - t[0])
-    n_steps = int(np.ceil(duration / args.dt - 1e-9))
-    res = simulate(params, (t, u), dt=args.dt, n_steps=n_steps, x0=x0, xp0=sol.xp,
+    res = simulate(params, (t, u), dt=dt, n_steps=n_steps, x0=x0, xp0=sol.xp,
                    dynamics=args.dynamics)
     valid = np.asarray(res.valid)
     n = int(valid.sum())
@@ -150,7 +153,7 @@ def run(args: argparse.Namespace) -> int:
               f"to {args.output}", file=sys.stderr)
         return 1
     print(f"wrote {args.output}: {n} rows, t = {times[0]:.6g} .. {times[-1]:.6g} s, dt = "
-          f"{args.dt:g} s; max loop-closure residual {float(np.max(res.residual)):.2e} m")
+          f"{dt:g} s; max loop-closure residual {float(np.max(res.residual)):.2e} m")
     return 0
 
 
@@ -158,11 +161,18 @@ def _run_paper(args: argparse.Namespace) -> int:
     from ctjax.plots.simulation import plot_paper_check
     from ctjax.simulation import paper_forward_check, write_paper_check
 
-    params = load_params(args.params)
+    if args.efforts is not None or args.initial is not None:
+        raise ValueError("--paper runs its own efforts and start: drop --input / --initial")
+    if args.quick and args.dt is not None:
+        raise ValueError("--quick sets dt = 0.005 s: drop --dt")
     # The pipeline's default step is 0.002 s (tabulated every 0.001 s); --dt overrides it.
-    dt = 0.002 if args.dt == 0.001 else args.dt
-    kwargs = {"duration": 2.0, "dt": 0.005} if args.quick else {"dt": dt}
-    check = paper_forward_check(params, args.paper, progress=True, dynamics=args.dynamics,
+    kwargs = {"duration": 2.0, "dt": 0.005} if args.quick else {"dt": 0.002 if args.dt is None else args.dt}
+    duration = kwargs.get("duration", 10.0)
+    check_steps(f"the {args.paper} pipeline", duration, kwargs["dt"], bytes_per_step=4 * BYTES_PER_STEP)
+    pngs = ("fig10_link_angles.png", "fig11_planes.png", "fig12_efforts.png", "error_growth.png")
+    check_output(args.output, inputs=[("--params", args.params)], files=PAPER_FILES + pngs)
+    params = load_params(args.params)
+    check = paper_forward_check(params, args.paper, progress=not args.quiet, dynamics=args.dynamics,
                                 **kwargs)
     files = write_paper_check(check, args.output)
     files += plot_paper_check(check, args.output)

@@ -15,61 +15,69 @@ cloud of the reachable nodes coloured by cond(J_p)), workspace_grid.csv (one row
 node and orientation) and workspace.json (volume, grid, limits, counts); prints the
 reachable volume.
 
+Grids of more than MAX_GRID_NODES nodes (times orientations) are refused up front.
+
 Examples:
   ctjax workspace --n 20 --output ws/
-  ctjax workspace --x=-0.3,0.3 --z=-0.3,0.3 --orientation-range 0.1,0.1,0 --output ws_tilt/
+  ctjax workspace --x -0.3 0.3 --z -0.3 0.3 --orientation-range 0.1 0.1 0 --output ws_tilt/
 """
 
 from __future__ import annotations
 
 import argparse
 import itertools
-import json
 import time
 import warnings
 from pathlib import Path
 
 import numpy as np
 
-from ctjax.cli._common import add_params_option, load_params
-from ctjax.cli.draw import parse_vector
+from ctjax.cli._common import (
+    MAX_GRID_NODES,
+    add_params_option,
+    add_vector,
+    load_params,
+    nonnegative_float,
+    number,
+    positive_float,
+    positive_int,
+)
 from ctjax.geometry import ACTIVE_NAMES
-from ctjax.io import atomic_path, write_table
+from ctjax.io import check_output, write_json, write_table
 from ctjax.workspace import COND_MAX, REASONS, grid_axis, workspace_map
 
 COMMAND = "workspace"
 HELP = "reachable workspace over a grid (slices, 3D cloud, CSV, volume)"
 
 DEFAULT_BOX = {"x": (-0.75, 0.75), "y": (0.0, 0.9), "z": (-0.75, 0.75)}
+OUTPUT_FILES = ("workspace_slices.png", "workspace_cloud.png", "workspace_grid.csv", "workspace.json")
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     add_params_option(p)
     for name in ("b_min", "b_max", "beta_max"):
         unit = "rad" if name == "beta_max" else "m"
-        p.add_argument("--" + name.replace("_", "-"), type=float, default=None,
-                       help=f"override the parameter {name} ({unit})")
+        p.add_argument("--" + name.replace("_", "-"), type=nonnegative_float if name == "b_min" else
+                       positive_float, default=None, help=f"override the parameter {name} ({unit})")
     for ax, (lo, hi) in DEFAULT_BOX.items():
-        p.add_argument(f"--{ax}", default=f"{lo},{hi}", metavar="LO,HI",
-                       help=f"range of {ax}Q in m (default {lo},{hi}; write "
-                       f"--{ax}=LO,HI when LO is negative)")
-    p.add_argument("--n", type=int, default=20,
+        add_vector(p, f"--{ax}", ("LO", "HI"), default=[lo, hi],
+                   help=f"range of {ax}Q in m (default {lo} {hi})")
+    p.add_argument("--n", type=positive_int, default=20,
                    help="grid nodes per axis (default 20; --nx/--ny/--nz override)")
     for ax in "xyz":
-        p.add_argument(f"--n{ax}", type=int, default=None, help=f"grid nodes along {ax}")
-    p.add_argument("--orientation", default="0,0,0", metavar="PSI,THETA,PHI",
-                   help="platform orientation psiQ,thetaQ,phiQ in rad (default level; "
-                   "write --orientation=-0.1,0,0 when the first is negative)")
-    p.add_argument("--orientation-range", default=None, metavar="DPSI,DTHETA,DPHI",
-                   help="also every orientation within +-these half-ranges (rad) of "
-                   "--orientation, sampled with --orientation-steps per non-zero angle")
-    p.add_argument("--orientation-steps", type=int, default=3,
-                   help="samples per angle of --orientation-range (default 3)")
+        p.add_argument(f"--n{ax}", type=positive_int, default=None, help=f"grid nodes along {ax}")
+    add_vector(p, "--orientation", ("PSI", "THETA", "PHI"), default=[0.0, 0.0, 0.0],
+               help="platform orientation psiQ thetaQ phiQ in rad (default level)")
+    add_vector(p, "--orientation-range", ("DPSI", "DTHETA", "DPHI"), kind=nonnegative_float,
+               help="also every orientation within +-these half-ranges (rad) of "
+               "--orientation, sampled with --orientation-steps per non-zero angle")
+    p.add_argument("--orientation-steps", type=number(int, low=2, name="int"), default=3,
+                   help="samples per angle of --orientation-range (default 3, at least 2)")
     p.add_argument("--combine", choices=("all", "any"), default="all",
                    help="several orientations: reachable at all (default) or at any")
-    p.add_argument("--cond-max", type=float, default=COND_MAX,
+    p.add_argument("--cond-max", type=number(float, low=1.0, name="float"), default=COND_MAX,
                    help=f"cond(J_p) above which a node is too close to singular "
-                   f"(default {COND_MAX:g})")
+                   f"(default {COND_MAX:g}, at least 1)")
     p.add_argument("--output", required=True, type=Path, metavar="DIR",
                    help="folder for the figures, the grid CSV and workspace.json")
 
@@ -90,20 +98,31 @@ def orientation_set(centre: np.ndarray, half: np.ndarray | None, steps: int) -> 
 def run(args: argparse.Namespace) -> int:
     from ctjax.plots.workspace import plot_workspace_cloud, plot_workspace_slices
 
+    axes = {}
+    for ax in "xyz":
+        lo, hi = getattr(args, ax)
+        if not lo < hi:
+            raise ValueError(f"--{ax} {lo:g} {hi:g}: LO must be less than HI")
+        n = getattr(args, "n" + ax) or args.n
+        axes[ax] = grid_axis(lo, hi, n)
+    rpy = orientation_set(np.asarray(args.orientation, dtype=float),
+                          None if args.orientation_range is None else
+                          np.asarray(args.orientation_range, dtype=float),
+                          args.orientation_steps)
+    nodes = len(rpy) * np.prod([len(a) for a in axes.values()], dtype=float)
+    if nodes > MAX_GRID_NODES:
+        raise ValueError(f"--n/--nx/--ny/--nz and the orientations give {nodes:.4g} nodes, more than the "
+                         f"limit of {MAX_GRID_NODES:g}; use a coarser grid")
+    check_output(args.output, inputs=[("--params", args.params)], files=OUTPUT_FILES)
     params = load_params(args.params)
     over = {k: getattr(args, k) for k in ("b_min", "b_max", "beta_max")
             if getattr(args, k) is not None}
     if over:
-        params = params.replace(**over)
-    axes = {}
-    for ax in "xyz":
-        lo, hi = parse_vector(getattr(args, ax), 2, f"--{ax}")
-        n = getattr(args, "n" + ax) or args.n
-        axes[ax] = grid_axis(lo, hi, n)
-    rpy = orientation_set(parse_vector(args.orientation, 3, "--orientation"),
-                          None if args.orientation_range is None else
-                          parse_vector(args.orientation_range, 3, "--orientation-range"),
-                          args.orientation_steps)
+        try:
+            params = params.replace(**over)
+        except ValueError as exc:
+            opts = " / ".join("--" + k.replace("_", "-") for k in over)
+            raise ValueError(f"{opts}: {exc}") from None
     start = time.perf_counter()
     wmap = workspace_map(params, axes["x"], axes["y"], axes["z"], rpy,
                          cond_max=args.cond_max, combine=args.combine)
@@ -147,8 +166,7 @@ def run(args: argparse.Namespace) -> int:
         "reachable_touches_box": bool(touches),
         "seconds": seconds,
     }
-    with atomic_path(out / "workspace.json") as tmp:
-        tmp.write_text(json.dumps(summary, indent=2) + "\n")
+    write_json(out / "workspace.json", summary)
     lim = (f"|beta| <= {float(params.beta_max):g} rad, {float(params.b_min):g} <= b <= "
            f"{float(params.b_max):g} m")
     plot_workspace_slices(wmap, out / "workspace_slices.png",
