@@ -129,6 +129,7 @@ def check_output(
     *,
     inputs: Iterable[tuple[str, str | Path | None]] = (),
     files: Sequence[str] | None = None,
+    option: str = "--output",
 ) -> None:
     """Refuse, before any computing, an output that cannot or must not be written.
 
@@ -137,14 +138,15 @@ def check_output(
       inputs: ``(option, path)`` pairs of the command's input files (``None`` skipped);
         the output may not be any of them (compared by device and inode).
       files: the names written into the folder ``path``; each is checked as a file.
+      option: the option's name, for the messages.
 
     Raises :class:`OutputError` naming ``path`` (as given): a folder where a file is
     written or the reverse, a FIFO / socket / block device, a path under a file, a
     folder without write permission, an output that is an input.
     """
-    shown = str(path)
-    if shown == "":
-        raise OutputError("the output path is empty")
+    if str(path) == "":
+        raise OutputError(f"{option}: the output path is empty")
+    shown = f"{option} {path}"
     path = Path(path)
     ins = [(opt, Path(p)) for opt, p in inputs if p is not None]
     if files is None:
@@ -158,7 +160,7 @@ def check_output(
         _check_file_destination(path, shown, ins)  # can it be created?
         return
     for name in files:
-        _check_file_destination(path / name, str(path / name), ins)
+        _check_file_destination(path / name, f"{option} {path / name}", ins)
 
 
 def remove_temporaries() -> None:

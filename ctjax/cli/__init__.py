@@ -16,6 +16,7 @@ import contextlib
 import importlib
 import os
 import pkgutil
+import re
 import signal
 import sys
 import warnings
@@ -28,6 +29,12 @@ from ctjax.kinematics import KinematicsError
 from ctjax.params import ParamsError
 
 USER_ERRORS = (InputError, OutputError, ParamsError, KinematicsError, FileNotFoundError, ValueError)
+
+
+# A value that starts with "-" is a number, not an option, when it matches this (argparse's
+# own pattern misses exponents, "-1e-3", and "-inf"); no ctjax option looks like one.
+_NEGATIVE_NUMBER = re.compile(r"^-(?:[0-9]+\.?[0-9]*|\.[0-9]+)(?:[eE][+-]?[0-9]+)?$|^-(?:inf|infinity|nan)$",
+                              re.IGNORECASE)
 
 
 class _Terminated(BaseException):
@@ -58,6 +65,7 @@ def build_parser() -> argparse.ArgumentParser:
     for mod in _commands():
         p = sub.add_parser(mod.COMMAND, help=mod.HELP, description=mod.__doc__,
                            formatter_class=argparse.RawDescriptionHelpFormatter)
+        p._negative_number_matcher = _NEGATIVE_NUMBER
         mod.add_arguments(p)
         if "--quiet" not in p._option_string_actions:
             p.add_argument("--quiet", action="store_true",
