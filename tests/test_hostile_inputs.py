@@ -372,11 +372,11 @@ def test_a_failure_in_a_late_block_writes_nothing(tmp_path, monkeypatch, capsys)
     monkeypatch.setattr(cli_id, "BLOCK_ROWS", 4)
     src = _motion(tmp_path / "x.csv", n=10)
     lines = src.read_text().splitlines()
-    lines[10] = lines[10].replace("0.35", "0.95")  # row 9 (line 10) does not assemble
+    lines[10] = lines[10].replace("0.35", "0.95")  # line 11, in the third block, does not assemble
     src.write_text("\n".join(lines) + "\n")
     out = tmp_path / "y.csv"
     assert main(["inverse-dynamics", "--input", str(src), "--output", str(out)]) == 2
-    assert "line 10: the robot does not assemble" in _error_line(capsys.readouterr().err, "inverse-dynamics")
+    assert "line 11: the robot does not assemble" in _error_line(capsys.readouterr().err, "inverse-dynamics")
     assert sorted(p.name for p in tmp_path.iterdir()) == ["x.csv"]
 
 
