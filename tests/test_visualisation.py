@@ -132,7 +132,7 @@ def test_drawing_at_home_matches_model_md(params):
 
 def test_draw_command_writes_a_readable_png(params, tmp_path):
     out = tmp_path / "robot.png"
-    assert cli_main(["draw", "--actuators", "0.1,0,-0.1,0.33,0.36,0.40",
+    assert cli_main(["draw", "--actuators", "0.1", "0", "-0.1", "0.33", "0.36", "0.40",
                      "--output", str(out)]) == 0
     im = np.asarray(Image.open(out).convert("L"))
     assert im.shape == (768, 768)  # 6.4 in x 120 dpi
@@ -148,10 +148,10 @@ def _only(tmp_path, *names):
 def test_draw_rejects_a_configuration_that_does_not_assemble(tmp_path, capsys):
     out = tmp_path / "robot.png"
     # b = 0.9 m: |b - r_o| = 0.66 m > l_d = 0.33 m, the lower links cannot reach the base
-    assert cli_main(["draw", "--actuators", "0,0,0,0.9,0.9,0.9", "--output", str(out)]) == 2
+    assert cli_main(["draw", "--actuators", "0", "0", "0", "0.9", "0.9", "0.9", "--output", str(out)]) == 2
     assert "does not assemble" in capsys.readouterr().err
     assert _only(tmp_path)
-    assert cli_main(["draw", "--actuators", "0,0.1", "--output", str(out)]) == 2
+    assert cli_main(["draw", "--actuators", "0", "0.1", "--output", str(out)]) == 2
     assert "--actuators" in capsys.readouterr().err
     assert _only(tmp_path)
 
@@ -167,11 +167,11 @@ def _write_csv(path, columns):
 
 def test_animate_rejects_bad_input(tmp_path, capsys):
     gif = tmp_path / "m.gif"
-    assert cli_main(["animate", str(tmp_path / "nope.csv"), "--output", str(gif)]) == 2
+    assert cli_main(["animate", "--input", str(tmp_path / "nope.csv"), "--output", str(gif)]) == 2
     assert "no such file" in capsys.readouterr().err
     bad = tmp_path / "bad.csv"
     _write_csv(bad, {"t": [0, 1], "beta1": [0, 0], "foo": [1, 2]})
-    assert cli_main(["animate", str(bad), "--output", str(gif)]) == 2
+    assert cli_main(["animate", "--input", str(bad), "--output", str(gif)]) == 2
     assert "needs a column t and either" in capsys.readouterr().err
     far = tmp_path / "far.csv"  # second row (line 3) cannot assemble (b = 0.9 m)
     b = np.full(11, 0.35)  # 11 rows: the animation test's compiled shape
@@ -179,10 +179,10 @@ def test_animate_rejects_bad_input(tmp_path, capsys):
     cols = {"t": np.arange(11) * 0.1, **{n: np.zeros(11) for n in ("beta1", "beta2", "beta3")},
             "b1": b, "b2": b, "b3": b}
     _write_csv(far, cols)
-    assert cli_main(["animate", str(far), "--output", str(gif)]) == 2
+    assert cli_main(["animate", "--input", str(far), "--output", str(gif)]) == 2
     err = capsys.readouterr().err
     assert "line 3" in err and "does not assemble" in err
-    assert cli_main(["animate", str(far), "--output", str(tmp_path / "m.avi")]) == 2
+    assert cli_main(["animate", "--input", str(far), "--output", str(tmp_path / "m.avi")]) == 2
     assert "unknown animation format" in capsys.readouterr().err
     assert _only(tmp_path, "bad.csv", "far.csv")
 
@@ -197,7 +197,7 @@ def test_animation_has_the_expected_frames(params, tmp_path):
     src = tmp_path / "motion.csv"
     _write_csv(src, cols)
     gif = tmp_path / "motion.gif"
-    assert cli_main(["animate", str(src), "--output", str(gif), "--fps", "10", "--quiet"]) == 0
+    assert cli_main(["animate", "--input", str(src), "--output", str(gif), "--fps", "10", "--quiet"]) == 0
     # 10 fps over 0.5 s of motion: frames at 0, 0.1, ..., 0.5 s
     expected = math.floor(0.5 * 10) + 1
     with Image.open(gif) as im:

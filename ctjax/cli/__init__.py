@@ -4,8 +4,8 @@ Each sub-command lives in its own module of this package and defines ``COMMAND``
 name), ``HELP`` (one line), ``add_arguments(parser)`` and ``run(args) -> int``.  Modules
 are discovered, so adding a command means adding a file.  Errors that a user can fix
 (bad option, input file, output path or parameters, unreachable pose) print one line
-``ctjax CMD: error: ...`` and exit 2; SIGINT / SIGTERM remove the temporary files of
-writes in progress and exit 130 / 143.  Every command has ``--quiet`` (nothing on
+``ctjax CMD: error: ...`` and exit 2; SIGINT / SIGTERM / SIGHUP remove the temporary
+files of writes in progress and exit 130 / 143 / 129.  Every command has ``--quiet`` (nothing on
 stdout; warnings and errors still on stderr).  The conventions are in docs/inputs.md.
 """
 
@@ -103,9 +103,10 @@ def main(argv: list[str] | None = None) -> int:
     # Warnings are for the user here: one line each, without source excerpts.
     old_format = warnings.formatwarning
     warnings.formatwarning = lambda msg, cat, *_a, **_k: f"ctjax {cmd}: warning: {msg}\n"
-    old_term = None
-    with contextlib.suppress(ValueError):  # not the main thread: no handler
-        old_term = signal.signal(signal.SIGTERM, _on_sigterm)
+    old_handlers = {}
+    with contextlib.suppress(ValueError):  # not the main thread: no handlers
+        for sig in (signal.SIGTERM, signal.SIGHUP):
+            old_handlers[sig] = signal.signal(sig, _on_sigterm)
     try:
         with warnings.catch_warnings(), contextlib.ExitStack() as stack:
             # The paper's own I_Q triggers a ParamsWarning; say it once, briefly.
@@ -125,14 +126,14 @@ def main(argv: list[str] | None = None) -> int:
         remove_temporaries()
         print(f"ctjax {cmd}: interrupted (unfinished output files removed)", file=sys.stderr)
         return 130
-    except _Terminated:
+    except _Terminated as exc:
         remove_temporaries()
         print(f"ctjax {cmd}: terminated (unfinished output files removed)", file=sys.stderr)
-        return 143
+        return 128 + int(exc.args[0])
     finally:
         warnings.formatwarning = old_format
-        if old_term is not None:
-            signal.signal(signal.SIGTERM, old_term)
+        for sig, handler in old_handlers.items():
+            signal.signal(sig, handler)
 
 
 if __name__ == "__main__":
