@@ -209,6 +209,9 @@ def atomic_path(path: str | Path) -> Iterator[Path]:
         else:
             if st is not None:
                 mode = stat.S_IMODE(st.st_mode)
+                if os.geteuid() == 0 and (st.st_uid, st.st_gid) != (0, 0):
+                    with contextlib.suppress(OSError):  # root replacing a user's file: keep the owner
+                        os.chown(tmp_path, st.st_uid, st.st_gid)
             else:
                 umask = os.umask(0)
                 os.umask(umask)
