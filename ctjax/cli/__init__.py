@@ -14,7 +14,7 @@ import pkgutil
 import sys
 import warnings
 
-from ctjax import runtime
+from ctjax import console, runtime
 from ctjax._version import __version__
 from ctjax.io import InputError
 from ctjax.kinematics import KinematicsError
@@ -60,7 +60,8 @@ def main(argv: list[str] | None = None) -> int:
         with warnings.catch_warnings():
             # The paper's own I_Q triggers a ParamsWarning; say it once, briefly.
             warnings.simplefilter("once")
-            return int(args._run(args) or 0)
+            with console.compile_notices(f"ctjax {args.command}", enabled=not getattr(args, "quiet", False)):
+                return int(args._run(args) or 0)
     except USER_ERRORS as exc:
         print(f"ctjax {args.command}: error: {exc}", file=sys.stderr)
         return 2

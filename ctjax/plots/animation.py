@@ -9,17 +9,17 @@ interrupted render leaves no partial animation.
 
 from __future__ import annotations
 
-import sys
 from collections.abc import Callable
 from pathlib import Path
 
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
-from matplotlib import animation as mpl_animation  # noqa: E402
+import matplotlib.pyplot as plt
+import numpy as np
+from matplotlib import animation as mpl_animation
 
-from ctjax.io import atomic_path  # noqa: E402
-from ctjax.params import Params  # noqa: E402
-from ctjax.plots.robot import RobotArtists, robot_geometry, set_equal_limits  # noqa: E402
+from ctjax.console import progress as progress_bar
+from ctjax.io import atomic_path
+from ctjax.params import Params
+from ctjax.plots.robot import RobotArtists, robot_geometry, set_equal_limits
 
 __all__ = ["frame_indices", "animate_motion", "writer_for", "print_progress"]
 
@@ -60,10 +60,18 @@ def writer_for(path: Path, fps: float):
     raise ValueError(f"{path}: unknown animation format {suffix!r} (use .gif or .mp4)")
 
 
+_BAR = None
+
+
 def print_progress(k: int, n: int) -> None:
-    """Default progress report: one updating line on stderr."""
-    end = "\n" if k == n else ""
-    print(f"\rrendering frame {k}/{n}", end=end, file=sys.stderr, flush=True)
+    """Default progress report: a bar on stderr (:mod:`ctjax.console`) over the ``n`` frames."""
+    global _BAR
+    if _BAR is None or k <= 1:
+        _BAR = progress_bar(n, "rendering", "frame")
+    _BAR.update(1)
+    if k >= n:
+        _BAR.close()
+        _BAR = None
 
 
 def animate_motion(

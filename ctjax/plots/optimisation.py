@@ -7,10 +7,10 @@ from __future__ import annotations
 
 from pathlib import Path
 
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
+import matplotlib.pyplot as plt
+import numpy as np
 
-from ctjax.io import atomic_path  # noqa: E402
+from ctjax.io import atomic_path
 
 __all__ = ["plot_efforts", "plot_motion", "plot_convergence"]
 

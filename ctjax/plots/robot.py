@@ -17,13 +17,13 @@ from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
-from matplotlib.ticker import MaxNLocator  # noqa: E402
+import matplotlib.pyplot as plt
+import numpy as np
+from matplotlib.ticker import MaxNLocator
 
-from ctjax.geometry import body_poses, joint_points  # noqa: E402
-from ctjax.io import atomic_path  # noqa: E402
-from ctjax.params import Params  # noqa: E402
+from ctjax.geometry import body_poses, joint_points
+from ctjax.io import atomic_path
+from ctjax.params import Params
 
 __all__ = [
     "RobotGeometry", "robot_geometry", "to_plot", "from_plot", "RobotArtists",

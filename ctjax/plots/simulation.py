@@ -9,11 +9,11 @@ from __future__ import annotations
 
 from pathlib import Path
 
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
+import matplotlib.pyplot as plt
+import numpy as np
 
-from ctjax.geometry import PASSIVE_NAMES  # noqa: E402
-from ctjax.io import atomic_path  # noqa: E402
+from ctjax.geometry import PASSIVE_NAMES
+from ctjax.io import atomic_path
 
 __all__ = ["plot_link_angles", "plot_planes", "plot_efforts", "plot_error_growth",
            "plot_paper_check"]

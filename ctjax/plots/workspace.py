@@ -10,14 +10,14 @@ from __future__ import annotations
 import warnings
 from pathlib import Path
 
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
-from matplotlib.colors import ListedColormap  # noqa: E402
-from matplotlib.patches import Patch  # noqa: E402
+import matplotlib.pyplot as plt
+import numpy as np
+from matplotlib.colors import ListedColormap
+from matplotlib.patches import Patch
 
-from ctjax.io import atomic_path  # noqa: E402
-from ctjax.plots.robot import set_equal_limits, to_plot  # noqa: E402
-from ctjax.workspace import REACHABLE, REASONS, WorkspaceMap  # noqa: E402
+from ctjax.io import atomic_path
+from ctjax.plots.robot import set_equal_limits, to_plot
+from ctjax.workspace import REACHABLE, REASONS, WorkspaceMap
 
 __all__ = ["plot_workspace_slices", "plot_workspace_cloud", "REASON_COLOURS"]
 
