@@ -1,4 +1,4 @@
-"""ctjax's main job: reproduce the paper's results and write them to one folder.
+"""Reproduce ctjax's results (the paper's and ctjax's own) into one folder.
 
 Runs every experiment in turn, each into a sub-folder of ``--output``:
 
@@ -34,7 +34,7 @@ EXPERIMENTS: list[tuple[str, str]] = [
 def _run_one(module: str, argv: list[str], timeout_s: float) -> int:
     """Run one experiment in its own process (so one engine's threads never share a process
     with another experiment's JAX runtime), with a time limit and one retry on a time-out, in
-    case a jitted call hangs (README, "Tests": the jaxlib LAPACK deadlock ctjax avoids)."""
+    case a jitted call hangs (docs/known-issues.md: the jaxlib LAPACK deadlock ctjax avoids)."""
     cmd = [sys.executable, str(Path(__file__).resolve().parent / f"{module}.py"), *argv]
     for attempt in (1, 2):
         try:
@@ -55,6 +55,7 @@ def main(argv: list[str] | None = None) -> int:
                     help="seconds one experiment may take before it is retried once (default 1800)")
     args = ap.parse_args(argv)
     failed = []
+    start = time.perf_counter()
     for module, folder in EXPERIMENTS:
         if args.only and module not in args.only:
             continue
@@ -66,10 +67,12 @@ def main(argv: list[str] | None = None) -> int:
             print(f"   FAILED (exit {rc})", flush=True)
             failed.append(module)
         print(f"   ({time.perf_counter() - t0:.0f} s)", flush=True)
+    total = time.perf_counter() - start
+    took = f"{total // 60:.0f} min {total % 60:.0f} s"
     if failed:
-        print(f"failed: {failed}")
+        print(f"failed: {', '.join(failed)} (results of the others in {args.output}/; {took} in all)")
         return 1
-    print(f"all results in {args.output}/")
+    print(f"all results in {args.output}/ ({took} in all)")
     return 0
 
 
