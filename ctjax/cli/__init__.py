@@ -21,7 +21,7 @@ import signal
 import sys
 import warnings
 
-from ctjax import runtime
+from ctjax import console, runtime
 from ctjax._version import __version__
 from ctjax.cli._common import expand_commas
 from ctjax.io import InputError, OutputError, remove_temporaries
@@ -114,6 +114,7 @@ def main(argv: list[str] | None = None) -> int:
             if getattr(args, "quiet", False):
                 devnull = stack.enter_context(open(os.devnull, "w"))
                 stack.enter_context(contextlib.redirect_stdout(devnull))
+            stack.enter_context(console.compile_notices(f"ctjax {cmd}", enabled=not getattr(args, "quiet", False)))
             return int(args._run(args) or 0)
     except USER_ERRORS as exc:
         print(f"ctjax {cmd}: error: {exc}", file=sys.stderr)
