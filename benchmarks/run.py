@@ -172,7 +172,7 @@ def bench_ctjax(params, cfg, out):
         fb, comp[f"fd_b{label}"] = _compile(fn, qb, vb, eb)
         fd_us[key] = 1e6 * _median_time(lambda fb=fb, a=(qb, vb, eb): fb(*a), cfg["repeats"]) / B
     # accuracy beside the speed: the fast path against the reference at one state
-    ref = jax.jit(ctjax.forward_dynamics)(params, q, xad, eff)
+    ref = jax.jit(ctjax.forward_dynamics_virtual_work)(params, q, xad, eff)
     out["fd_max_abs_diff_vs_reference"] = float(jnp.max(jnp.abs(ref - f1(params, q, xad, eff))))
 
     # (b) one RK4 step with the loop-closure projection, batched

@@ -33,12 +33,11 @@ from ctjax.ipopt_baseline import IpoptBaseline
 from ctjax.optimize import (
     SolverOptions,
     TrajOptProblem,
-    _initial_guess_jit,
-    _solve_batch_jit,
-    _solve_jit,
     check_goal,
+    compile_solver,
     goal_actuators,
     goal_pose,
+    initial_guess,
 )
 
 SMALL = TrajOptProblem(T=0.15, n_intervals=3, dt=0.05, goal_shift=(0.01, 0.005, -0.005),
@@ -91,14 +90,13 @@ def main(argv=None):
           f"jax {jax.__version__} on {jax.devices()[0].platform}")
     print(f"problem: T = {problem.T} s, {problem.n_intervals} intervals, dt = {problem.dt} s")
     xa = check_goal(params, problem)
-    init = jax.block_until_ready(_initial_guess_jit(params, problem, xa))
+    init = jax.block_until_ready(initial_guess(params, problem, xa))
 
     # ---- ctjax
+    solver = compile_solver(params, problem, opts, xa, init)
+    jax_compile = solver.compile_s
     t0 = time.perf_counter()
-    comp = _solve_jit.lower(params, problem, opts, xa, init).compile()
-    jax_compile = time.perf_counter() - t0
-    t0 = time.perf_counter()
-    r = jax.block_until_ready(comp(params, xa, init))
+    r = jax.block_until_ready(solver(params, xa, init))
     jax_solve = time.perf_counter() - t0
     rows = {"ctjax": dict(cost=float(r.cost), violation=float(r.violation),
                           iterations=int(r.iterations), evaluations=int(r.evaluations),
@@ -149,17 +147,15 @@ def main(argv=None):
     # ---- batch
     if args.batch:
         goals = batch_goals(params, problem, args.batch)
-        inits = [tuple(np.asarray(v) for v in _initial_guess_jit(params, problem, jnp.asarray(g)))
+        inits = [tuple(np.asarray(v) for v in initial_guess(params, problem, jnp.asarray(g)))
                  for g in goals]
         stacked = tuple(jnp.asarray(np.stack([i[j] for i in inits])) for j in range(3))
         bopts = (opts if args.jax_batch_max_iter is None
                  else dataclasses.replace(opts, max_iter=args.jax_batch_max_iter))
+        bsolver = compile_solver(params, problem, bopts, jnp.asarray(goals), stacked, batched=True)
+        b_compile = bsolver.compile_s
         t0 = time.perf_counter()
-        bcomp = _solve_batch_jit.lower(params, problem, bopts, jnp.asarray(goals),
-                                       stacked).compile()
-        b_compile = time.perf_counter() - t0
-        t0 = time.perf_counter()
-        rb = jax.block_until_ready(bcomp(params, jnp.asarray(goals), stacked))
+        rb = jax.block_until_ready(bsolver(params, jnp.asarray(goals), stacked))
         b_solve = time.perf_counter() - t0
         k_ip = len(goals) if args.ipopt_batch is None else min(args.ipopt_batch, len(goals))
         ip_times, ip_costs, ip_ok = [], [], []

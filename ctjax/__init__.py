@@ -2,7 +2,7 @@
 
 Importing ctjax switches JAX to float64 (``jax_enable_x64``); every result is float64.
 The public API is re-exported here; import ``ctjax``, not its private modules.
-Conventions (frames, coordinate order, units, body table) follow ``shared/MODEL.md``.
+Conventions (frames, coordinate order, units, body table) follow ``docs/conventions.md``.
 """
 
 from ctjax._version import __version__
@@ -60,7 +60,7 @@ from ctjax.kinematics import (
     split_jacobian,
 )
 
-# trajectory optimisation (issue 5)
+# trajectory optimisation
 from ctjax.optimize import (
     SolverOptions,
     TrajOptError,
@@ -76,10 +76,15 @@ from ctjax.trajectories import PATHS
 from ctjax.virtual_work import (
     body_accelerations,
     body_wrenches,
-    forward_dynamics,
+    forward_dynamics_virtual_work,
     generalized_inertial_forces,
-    reduced_model_fast,
+    reduced_model_virtual_work,
 )
+
+# isort: split
+# the one backend switch ("fast" | "reference", ctjax.backend.backend); ctjax.forward_dynamics is
+# the simulator's (fast)
+from ctjax.backend import BACKENDS, Backend, forward_dynamics
 
 # visualisation: workspace and singularity maps (plots live in ctjax.plots.*)
 from ctjax.workspace import (
@@ -93,13 +98,12 @@ from ctjax.workspace import (
 )
 
 # isort: split
-# simulation (issue 4: batched forward simulation, Fig. 9-12 pipeline)
+# simulation (batched forward simulation); the paper's Fig. 9-12 pipeline is ctjax.paper
 from ctjax.simulation import (
+    SINGULAR_COND,
     STATUS_NAMES,
-    PaperCheck,
     SimulationResult,
     interpolate_efforts,
-    paper_forward_check,
     pd_feedback,
     rk4_step,
     rollout,
@@ -109,7 +113,10 @@ from ctjax.simulation import (
 )
 
 # isort: split
-# engine bridges (issue 3): the package only; its modules import pin / mujoco on use.
+from ctjax.paper import PaperCheck, paper_forward_check
+
+# isort: split
+# engine bridges: the package only; its modules import pin / mujoco on use.
 from ctjax import bridges
 
 __all__ = [
@@ -131,17 +138,26 @@ __all__ = [
     "forward_dynamics_lagrange",
     # virtual work
     "body_accelerations", "body_wrenches", "generalized_inertial_forces",
-    "reduced_model_fast", "forward_dynamics",
+    "reduced_model_virtual_work", "forward_dynamics_virtual_work",
+    # the backend switch ("fast" | "reference")
+    "BACKENDS", "Backend", "forward_dynamics",
     # inverse dynamics along motions
     "kinematic_state", "inverse_dynamics", "follow_path", "inverse_dynamics_path",
 ]
 __all__ += ["REASONS", "SingularityWarning", "WorkspaceMap", "condition_numbers", "grid_axis",
             "singularity_warning", "workspace_map"]  # visualisation
 __all__ += [  # simulation
-    "STATUS_NAMES", "PaperCheck", "SimulationResult", "interpolate_efforts",
+    "STATUS_NAMES", "SINGULAR_COND", "PaperCheck", "SimulationResult", "interpolate_efforts",
     "paper_forward_check", "pd_feedback", "rk4_step", "rollout", "rollout_adaptive",
     "simulate", "state_derivative",
 ]
-__all__ += ["bridges"]  # engine bridges (issue 3)
+__all__ += ["bridges"]  # engine bridges
 __all__ += ["TrajOptProblem", "SolverOptions", "TrajOptResult", "TrajOptError", "check_goal",
-            "solve", "solve_batch"]  # trajectory optimisation (issue 5)
+            "solve", "solve_batch"]  # trajectory optimisation
+
+# Old names kept for one release (each read warns with the new name).
+from ctjax._deprecation import deprecated_attribute as _deprecated_attribute  # noqa: E402
+
+__getattr__ = _deprecated_attribute("ctjax", {
+    "reduced_model_fast": ("ctjax.reduced_model_virtual_work", lambda: reduced_model_virtual_work),
+})

@@ -9,6 +9,7 @@ Two independent formulations, which agree to round-off (tested):
 
 A motion is given by the actuators ``Xa(t)`` and their first two derivatives; the
 passive coordinates come from forward kinematics, warm-started row by row.
+Conventions: ``docs/conventions.md``.
 """
 
 from __future__ import annotations
@@ -19,6 +20,7 @@ from typing import Literal, NamedTuple
 import jax
 import jax.numpy as jnp
 
+from ctjax._api import public
 from ctjax.dynamics import coriolis_vector, gravity_vector, mass_matrix, multipliers
 from ctjax.kinematics import (
     KinematicsSolution,
@@ -28,7 +30,6 @@ from ctjax.kinematics import (
     split_jacobian,
 )
 from ctjax.params import Params
-from ctjax.runtime import ensure_x64
 from ctjax.virtual_work import generalized_inertial_forces
 
 __all__ = [
@@ -41,6 +42,7 @@ METHODS: tuple[str, ...] = ("lagrange", "virtual-work")
 _CONTINUATION_STEPS = 32
 
 
+@public(shapes={"q": (24,), "xad": (6,), "xadd": (6,)})
 def kinematic_state(params: Params, q: jax.Array, xad: jax.Array, xadd: jax.Array):
     """``(q̇, q̈)`` (24,) each from a closed ``q`` and the actuator rates (Eq. 31).
 
@@ -51,6 +53,7 @@ def kinematic_state(params: Params, q: jax.Array, xad: jax.Array, xadd: jax.Arra
     return qd, N @ xadd + null_space_drift(params, q, qd)
 
 
+@public(shapes={"q": (24,), "xad": (6,), "xadd": (6,)}, static_argnames=("method",))
 def inverse_dynamics(
     params: Params, q: jax.Array, xad: jax.Array, xadd: jax.Array, method: Method = "virtual-work"
 ) -> tuple[jax.Array, jax.Array]:
@@ -71,7 +74,7 @@ def inverse_dynamics(
     return h[18:] + Ja.T @ lam, lam
 
 
-@jax.jit
+@public(shapes={"xa": (None, 6), "guess": (18,)})
 def follow_path(params: Params, xa: jax.Array, guess: jax.Array | None = None) -> KinematicsSolution:
     """Forward kinematics along rows of actuator values ``xa`` (T, 6), warm-started (jitted).
 
@@ -102,7 +105,10 @@ class InverseDynamicsResult(NamedTuple):
     """Inverse dynamics along a motion of ``T`` rows.
 
     ``efforts`` (T, 6) ``[T1, T2, T3, F1, F2, F3]`` (N·m, N); ``q`` (T, 24);
-    ``lam`` (T, 18) (N); ``residual`` (T,) loop-closure max-norm (m); ``converged`` (T,).
+    ``lam`` (T, 18) (N); ``residual`` (T,) loop-closure max-norm (m); ``converged`` (T,)
+    the row's kinematics converged; ``finite`` (T,) the row's inputs (``xa``, ``xad``,
+    ``xadd``) and its efforts and reactions are finite (a NaN rate gives ``False``, not a
+    silent NaN effort).  ``ok`` (T,): both.
     """
 
     efforts: jax.Array
@@ -110,15 +116,24 @@ class InverseDynamicsResult(NamedTuple):
     lam: jax.Array
     residual: jax.Array
     converged: jax.Array
+    finite: jax.Array
+
+    @property
+    def ok(self) -> jax.Array:
+        return self.converged & self.finite
 
 
 @partial(jax.jit, static_argnames="method")
 def _inverse_dynamics_path(params, xa, xad, xadd, method):
     sols = follow_path(params, xa)
     eff, lam = jax.vmap(lambda q, v, a: inverse_dynamics(params, q, v, a, method))(sols.q, xad, xadd)
-    return InverseDynamicsResult(eff, sols.q, lam, sols.residual, sols.converged)
+    rows = jnp.concatenate([xa, xad, xadd, eff, lam], axis=1)
+    finite = jnp.all(jnp.isfinite(rows), axis=1)
+    return InverseDynamicsResult(eff, sols.q, lam, sols.residual, sols.converged, finite)
 
 
+@public(shapes={"xa": (None, 6), "xad": (None, 6), "xadd": (None, 6)}, static_argnames=("method",),
+        jit=False)
 def inverse_dynamics_path(
     params: Params, xa: jax.Array, xad: jax.Array, xadd: jax.Array, method: Method = "virtual-work"
 ) -> InverseDynamicsResult:
@@ -129,14 +144,14 @@ def inverse_dynamics_path(
         time order (rad, m and their derivatives).
       method: ``"virtual-work"`` (default, Eq. 40) or ``"lagrange"`` (Eq. 30).
 
-    Rows whose kinematics did not converge have ``converged == False``; check them
-    (``ctjax.cli`` turns them into an error naming the row).
+    Rows whose kinematics did not converge have ``converged == False``, rows with a
+    non-finite input or result ``finite == False``; check ``result.ok`` (``ctjax.cli``
+    turns a failed row into an error naming it).
     """
-    ensure_x64()
     if method not in METHODS:
         raise ValueError(f"unknown inverse-dynamics method {method!r}; use one of {METHODS}")
     arrays = [jnp.asarray(a, dtype=jnp.float64) for a in (xa, xad, xadd)]
-    for name, a in zip(("xa", "xad", "xadd"), arrays, strict=True):
-        if a.ndim != 2 or a.shape[1] != 6:
-            raise ValueError(f"{name} must have shape (T, 6), got {a.shape}")
+    if len({a.shape[0] for a in arrays}) > 1:
+        raise ValueError("ctjax.inverse_dynamics_path: xa, xad and xadd must have the same number of rows, "
+                         f"got {[a.shape[0] for a in arrays]}")
     return _inverse_dynamics_path(params, *arrays, method)

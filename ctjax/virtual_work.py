@@ -13,8 +13,10 @@ of body ``b`` (MODEL.md: the paper's pairing of torques with Euler-angle rates i
 right through the angular-velocity Jacobian).  This path shares only the body poses
 with the Euler–Lagrange one (``ctjax.dynamics``): no energies, no Hessians.
 
-It also gives the fast forward dynamics: ``M̃`` from the six body Jacobians along the
-columns of ``N`` and the bias ``S̃Ẋa + G̃`` as the efforts at ``Ẍa = 0``.
+It also gives a forward dynamics without the 24×24 ``M``
+(:func:`forward_dynamics_virtual_work`): ``M̃`` from the six body Jacobians along the
+columns of ``N`` and the bias ``S̃Ẋa + G̃`` as the efforts at ``Ẍa = 0``
+(:func:`reduced_model_virtual_work`).  Conventions: ``docs/conventions.md``.
 """
 
 from __future__ import annotations
@@ -22,6 +24,8 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
+from ctjax._api import public
+from ctjax._deprecation import deprecated_alias
 from ctjax.dynamics import ReducedModel, body_jacobians, vee
 from ctjax.geometry import body_inertias, body_masses, body_poses
 from ctjax.kinematics import null_space, null_space_drift
@@ -29,10 +33,13 @@ from ctjax.params import Params
 
 __all__ = [
     "body_accelerations", "body_wrenches", "generalized_inertial_forces",
-    "reduced_model_fast", "forward_dynamics",
+    "reduced_model_virtual_work", "forward_dynamics_virtual_work",
 ]
 
+_Q = {"q": (24,), "qd": (24,), "qdd": (24,)}
 
+
+@public(shapes=_Q)
 def body_accelerations(params: Params, q: jax.Array, qd: jax.Array, qdd: jax.Array):
     """COM velocity, angular velocity, COM acceleration, angular acceleration of the bodies.
 
@@ -48,6 +55,7 @@ def body_accelerations(params: Params, q: jax.Array, qd: jax.Array, qdd: jax.Arr
     return v, w, a, alpha
 
 
+@public(shapes=_Q)
 def body_wrenches(params: Params, q: jax.Array, qd: jax.Array, qdd: jax.Array):
     """Inertial-plus-gravity force ``F_b`` (14, 3), N, and torque ``T_b`` (14, 3), N·m (Eq. 37)."""
     _, w, a, alpha = body_accelerations(params, q, qd, qdd)
@@ -60,6 +68,7 @@ def body_wrenches(params: Params, q: jax.Array, qd: jax.Array, qdd: jax.Array):
     return F, T
 
 
+@public(shapes={**_Q, "directions": (24, None)})
 def generalized_inertial_forces(
     params: Params, q: jax.Array, qd: jax.Array, qdd: jax.Array, directions: jax.Array | None = None
 ) -> jax.Array:
@@ -73,8 +82,12 @@ def generalized_inertial_forces(
     return -(jnp.einsum("bik,bi->k", J_v, F) + jnp.einsum("bik,bi->k", J_w, T))
 
 
-def reduced_model_fast(params: Params, q: jax.Array, xad: jax.Array) -> ReducedModel:
-    """The reduced model (Eq. 34) without the 24×24 ``M``: six JVPs along ``N``.
+@public(shapes={"q": (24,), "xad": (6,)})
+def reduced_model_virtual_work(params: Params, q: jax.Array, xad: jax.Array) -> ReducedModel:
+    """The reduced model (Eq. 34) by virtual work, without the 24×24 ``M``: six JVPs along ``N``.
+
+    ``q`` (24,) a closed configuration, ``xad`` (6,) actuator rates; returns
+    ``ReducedModel(M_tilde (6, 6), bias = S̃Ẋa + G̃ (6,), G_tilde (6,))``.
 
     ``M̃ = Σ m J̃_vᵀJ̃_v + J̃_ωᵀ I J̃_ω`` with ``J̃ = J N``; ``bias`` is the virtual-work
     effort at ``Ẍa = 0`` (``q̈ = Ṅ Ẋa``); ``G̃`` the effort at rest.
@@ -92,11 +105,21 @@ def reduced_model_fast(params: Params, q: jax.Array, xad: jax.Array) -> ReducedM
     return ReducedModel(M_t, bias, G_t)
 
 
-def forward_dynamics(params: Params, q: jax.Array, xad: jax.Array, efforts: jax.Array) -> jax.Array:
-    """Actuator accelerations ``Ẍa`` (6,) from a closed ``q`` (24,), ``Ẋa`` and efforts.
-
-    ``efforts = [T1, T2, T3, F1, F2, F3]`` (N·m, N).  Equals
-    :func:`ctjax.dynamics.forward_dynamics_lagrange` to round-off (tested).
+@public(shapes={"q": (24,), "xad": (6,), "efforts": (6,)})
+def forward_dynamics_virtual_work(params: Params, q: jax.Array, xad: jax.Array,
+                                  efforts: jax.Array) -> jax.Array:
+    """Actuator accelerations ``Ẍa`` (6,) (Eq. 36) from a closed ``q`` (24,), ``Ẋa`` (6,) and
+    efforts ``[T1, T2, T3, F1, F2, F3]`` (6,) (N·m, N), through
+    :func:`reduced_model_virtual_work`.  Equals
+    :func:`ctjax.dynamics.forward_dynamics_lagrange` to round-off (tested); the simulator's
+    reference backend (``ctjax.backend``).
     """
-    red = reduced_model_fast(params, q, xad)
+    red = reduced_model_virtual_work(params, q, xad)
     return jnp.linalg.solve(red.M_tilde, efforts - red.bias)
+
+
+# Old names (one release): ``ctjax.forward_dynamics`` is now the fast path's.
+forward_dynamics = deprecated_alias(forward_dynamics_virtual_work, "ctjax.virtual_work.forward_dynamics",
+                                    "ctjax.virtual_work.forward_dynamics_virtual_work")
+reduced_model_fast = deprecated_alias(reduced_model_virtual_work, "ctjax.virtual_work.reduced_model_fast",
+                                      "ctjax.virtual_work.reduced_model_virtual_work")

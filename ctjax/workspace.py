@@ -30,9 +30,11 @@ Nodes are cell centres of a regular grid, so the reachable volume is the number 
 reachable nodes times the cell volume; it converges as the grid is refined.
 
 The condition number of ``J_p`` depends on the units of ``q`` (m and rad mixed); the
-default threshold :data:`COND_MAX` = 1000 marks poses where a unit actuator motion
+default threshold :data:`WORKSPACE_COND` = 1000 marks poses where a unit actuator motion
 error is amplified 50 times more than at the home pose (cond 20.6 there), well before
-the solves themselves degrade (Newton still converges to 1e-13 m at cond ~1e6).
+the solves themselves degrade (Newton still converges to 1e-13 m at cond ~1e6).  (The
+simulators stop a trajectory only at a true singularity,
+:data:`ctjax.simulation.SINGULAR_COND` = 1e5.)
 """
 
 from __future__ import annotations
@@ -51,13 +53,14 @@ from ctjax.params import Params
 
 __all__ = [
     "REASONS", "REACHABLE", "NO_ASSEMBLY", "OTHER_MODE", "LIMITS", "SINGULAR",
-    "COND_MAX", "WorkspaceMap", "SingularityWarning", "grid_axis", "workspace_map",
+    "WORKSPACE_COND", "COND_MAX", "WorkspaceMap", "SingularityWarning", "grid_axis", "workspace_map",
     "condition_numbers", "singularity_warning", "within_limits", "home_mode",
 ]
 
 REASONS: tuple[str, ...] = ("reachable", "no_assembly", "other_mode", "limits", "singular")
 REACHABLE, NO_ASSEMBLY, OTHER_MODE, LIMITS, SINGULAR = range(5)
-COND_MAX = 1000.0  # default cond(J_p) above which a pose counts as too close to singular
+WORKSPACE_COND = 1000.0  # default cond(J_p) above which a pose counts as too close to singular
+COND_MAX = WORKSPACE_COND  # its old name (deprecated; removed in the next release)
 _BATCH = 256       # one compiled batch size for every grid (padded), so no recompiles
 _SMALL_BATCH = 32  # a second compiled size for the small fronts of the flood
 _LIMIT_EPS = 1e-12  # rad / m: round-off allowance on the actuator limits
@@ -260,7 +263,7 @@ def workspace_map(
     z: Sequence[float] | np.ndarray,
     orientations: Sequence[float] | np.ndarray = (0.0, 0.0, 0.0),
     *,
-    cond_max: float = COND_MAX,
+    cond_max: float = WORKSPACE_COND,
     combine: str = "all",
     batch: int = _BATCH,
 ) -> WorkspaceMap:
@@ -334,7 +337,7 @@ def condition_numbers(params: Params, q_rows: np.ndarray) -> np.ndarray:
 def singularity_warning(
     params: Params,
     q_rows: np.ndarray,
-    threshold: float = COND_MAX,
+    threshold: float = WORKSPACE_COND,
     *,
     t: np.ndarray | None = None,
     what: str = "motion",

@@ -30,10 +30,10 @@ from ctjax.ipopt_baseline import IpoptBaseline
 from ctjax.optimize import (
     SolverOptions,
     TrajOptProblem,
-    _initial_guess_jit,
-    _solve_jit,
     check_goal,
+    compile_solver,
     goal_pose,
+    initial_guess,
     segment_trajectory,
     verify,
 )
@@ -54,13 +54,12 @@ def main(argv: list[str] | None = None) -> dict:
     params = ctjax.Params.paper()
     problem = SMALL if args.quick else TrajOptProblem()
     xa = check_goal(params, problem)
-    init = jax.block_until_ready(_initial_guess_jit(params, problem, xa))
+    init = jax.block_until_ready(initial_guess(params, problem, xa))
     opts = SolverOptions()
+    solver = compile_solver(params, problem, opts, xa, init)
+    compile_s = solver.compile_s
     t0 = time.perf_counter()
-    comp = _solve_jit.lower(params, problem, opts, xa, init).compile()
-    compile_s = time.perf_counter() - t0
-    t0 = time.perf_counter()
-    r = jax.block_until_ready(comp(params, xa, init))
+    r = jax.block_until_ready(solver(params, xa, init))
     solve_s = time.perf_counter() - t0
     it = int(r.iterations)
     n_trials = int(r.evaluations)  # history rows: one per trial point

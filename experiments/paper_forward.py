@@ -34,14 +34,9 @@ import numpy as np
 
 import ctjax
 from ctjax.io import atomic_path, write_table
+from ctjax.paper import paper_forward_check, paper_pd_gains, write_paper_check
 from ctjax.plots.simulation import plot_paper_check
-from ctjax.simulation import (
-    paper_forward_check,
-    paper_pd_gains,
-    pd_feedback,
-    simulate,
-    write_paper_check,
-)
+from ctjax.simulation import pd_feedback, simulate
 from ctjax.trajectories import PATHS, sample
 
 

@@ -97,5 +97,5 @@ def small_init(params, small_goal):
     compiling the inverse dynamics (the solver finds the gravity load)."""
     from trajopt_small import SMALL
 
-    from ctjax.optimize import _initial_guess_jit
-    return _initial_guess_jit(params, SMALL, small_goal, "zero")
+    from ctjax.optimize import initial_guess
+    return initial_guess(params, SMALL, small_goal, "zero")

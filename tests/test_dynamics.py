@@ -14,7 +14,7 @@ from ctjax import trajectories
 
 # Round-off of 24x24 / 18x18 products and solves on quantities of order 1-10 (SI).
 ROUND_OFF = 1e-11
-AGREE_REL = 1e-10  # issue 2: EL vs virtual work, relative to each effort's peak
+AGREE_REL = 1e-10  # EL vs virtual work, relative to each effort's peak
 FD_STEP = 1e-6
 
 def _everything(p, q, xad, xadd):
@@ -26,8 +26,9 @@ def _everything(p, q, xad, xadd):
         M=ctjax.mass_matrix(p, q),
         M_hess=ctjax.mass_matrix_hessian(p, q),
         reduced=ctjax.reduced_model(p, q, xad),
-        reduced_fast=ctjax.reduced_model_fast(p, q, xad),
+        reduced_vw=ctjax.reduced_model_virtual_work(p, q, xad),
         F_el=F_el, lam_el=lam_el, F_vw=F_vw, lam_vw=lam_vw,
+        xadd_vw=ctjax.forward_dynamics_virtual_work(p, q, xad, F_el),
         xadd_fast=ctjax.forward_dynamics(p, q, xad, F_el),
         xadd_ref=ctjax.forward_dynamics_lagrange(p, q, xad, F_el),
         acc=ctjax.body_accelerations(p, q, qd, qdd)[2],
@@ -71,12 +72,12 @@ def test_mdot_minus_2s_is_skew_and_s_gives_the_coriolis_vector(params):
         np.testing.assert_allclose(Sqd, Cqd, atol=ROUND_OFF)  # Christoffel vs Eq. 27
 
 
-def test_reduced_model_spd_and_fast_path_equals_reference(robot):
+def test_reduced_model_spd_and_virtual_work_equals_lagrange(robot):
     _, _, out = robot
     Mt = out["reduced"].M_tilde
     np.testing.assert_allclose(Mt, np.swapaxes(Mt, 1, 2), atol=1e-13)
     assert np.linalg.eigvalsh(Mt).min() > 0
-    for a, b in zip(out["reduced"], out["reduced_fast"], strict=True):
+    for a, b in zip(out["reduced"], out["reduced_vw"], strict=True):
         np.testing.assert_allclose(a, b, atol=ROUND_OFF)
 
 
@@ -144,7 +145,8 @@ def test_power_balance_along_eq42(params, paper_runs):
 
 def test_forward_dynamics_inverts_inverse_dynamics(robot):
     _, (_, _, xadd), out = robot
-    np.testing.assert_allclose(out["xadd_fast"], xadd, atol=1e-10)
+    np.testing.assert_allclose(out["xadd_vw"], xadd, atol=1e-10)
+    np.testing.assert_allclose(out["xadd_fast"], xadd, atol=1e-10)  # ctjax.forward_dynamics (fast)
     np.testing.assert_allclose(out["xadd_ref"], xadd, atol=1e-10)
     # and the two inverse dynamics agree at random states too
     np.testing.assert_allclose(out["F_vw"], out["F_el"], atol=ROUND_OFF)

@@ -20,8 +20,8 @@ from trajopt_small import FEASIBLE, OPTS, OPTS_EXACT, SAME_OPTIMUM, SMALL
 
 from ctjax.optimize import (
     TrajOptError,
-    _initial_guess_jit,
     check_goal,
+    initial_guess,
     solve,
     solve_batch,
 )
@@ -70,7 +70,7 @@ def test_inverse_dynamics_start_reaches_the_same_optimum(params, goal, jax_solut
     """From the quintic's inverse-dynamics efforts (a start whose first step leaves the
     constraints nearly satisfied, where the earlier ℓ1-merit line search crawled) the
     filter line search ends at the zero-efforts start's minimiser."""
-    init_id = _initial_guess_jit(params, SMALL, goal)
+    init_id = initial_guess(params, SMALL, goal)
     r = solve(params, SMALL, OPTS, xa_goal=goal, init=init_id)
     assert float(r.violation) <= FEASIBLE and bool(r.kinematics_ok)
     rel = abs(float(r.cost) - float(jax_solution.cost)) / float(jax_solution.cost)
@@ -81,7 +81,7 @@ def test_batch_equals_one_at_a_time(params, jax_solution, goal, init):
     """A vmapped solve over goals gives each goal's unbatched answer."""
     other = dataclass_goal(params, (0.0, 0.01, 0.0), (0.0, -0.04, 0.0))
     goals = jnp.stack([goal, other])
-    inits = [_initial_guess_jit(params, SMALL, g, "zero") for g in goals]
+    inits = [initial_guess(params, SMALL, g, "zero") for g in goals]
     stacked = tuple(jnp.stack([i[j] for i in inits]) for j in range(3))
     rb = solve_batch(params, SMALL, goals, OPTS, init=stacked)
     r2 = solve(params, SMALL, OPTS, xa_goal=other, init=inits[1])

@@ -13,17 +13,13 @@ import numpy as np
 import pytest
 from trajopt_small import SMALL
 
-from ctjax.optimize import (
-    _index,
-    _linearize,
-    _node_states,
-    _scatter_blocks,
-    _segments_curvature,
-    _unpack,
-    effort_cost,
-    effort_hessian,
-    start_state,
-)
+from ctjax.optimize import effort_cost, effort_hessian, start_state
+from ctjax.optimize.curvature import scatter_blocks as _scatter_blocks
+from ctjax.optimize.curvature import segments_curvature as _segments_curvature
+from ctjax.optimize.transcription import index as _index
+from ctjax.optimize.transcription import linearize as _linearize
+from ctjax.optimize.transcription import node_states as _node_states
+from ctjax.optimize.transcription import unpack as _unpack
 
 FD_REL = 1e-5           # central differences with h = 1e-6: O(h^2) + round-off/h, relative
 CURVATURE_REL = 1e-4    # one-sided steps of 1e-6 relative (O(h |∇³|)) vs central ones of 1e-5

@@ -24,7 +24,10 @@ import pytest
 
 import ctjax
 from ctjax import simulation as S
+from ctjax.backend import backend
 from ctjax.cli import main as cli_main
+from ctjax.simulation import screen as SC
+from ctjax.simulation.batch import default_chunk
 
 ROOT = Path(__file__).resolve().parents[1]
 T_END = 0.32          # s: short horizons keep the open-loop instability (≈12 1/s) mild
@@ -98,6 +101,8 @@ def sharded_subprocess(tmp_path_factory, params, table, start):
         import jax, numpy as np
         import ctjax
         from ctjax import simulation as S
+from ctjax.simulation import screen as SC
+from ctjax.simulation.batch import default_chunk
         warnings.simplefilter("ignore")
         assert len(jax.devices()) == 4, jax.devices()
         d = np.load({str(folder / "inputs.npz")!r})
@@ -120,7 +125,9 @@ def sharded_subprocess(tmp_path_factory, params, table, start):
         # LAPACK kernels deadlock on several devices; the screen must not call them)
         qs = np.tile(np.concatenate([d["xp0"], d["x0"][0, :6]]), (1024, 1))
         qs = jax.device_put(qs, jax.sharding.NamedSharding(mesh, spec))
-        screen = jax.jit(lambda q_, c: S._singular(p, S._MODELS["fast"], q_, c))
+        from ctjax.backend import backend
+        from ctjax.simulation import screen as SC
+        screen = jax.jit(lambda q_, c: SC.singular(p, backend("fast"), q_, c))
         flags = [bool(np.all(screen(qs, c))) for c in (10.0, 1e5) * 10]
         np.savez({str(folder / "out.npz")!r}, x=np.asarray(r.x), status=np.asarray(r.status),
                  devices=len(r.x.sharding.device_set), step_diff=step_diff,
@@ -222,9 +229,9 @@ def test_default_chunks_equal_one_at_a_time(table, start, batch4, monkeypatch, c
     ``ROWS_PER_CALL`` rows per device (faster: the working set stays in cache); shrunk to 2
     here, the four trajectories run as two calls and still equal the one-at-a-time runs."""
     P, x0, U, one = batch4
-    assert [S._default_chunk(B, nd) for B, nd in [(1024, 1), (1024, 2), (300, 1), (400, 1)]] \
+    assert [default_chunk(B, nd, S.ROWS_PER_CALL) for B, nd in [(1024, 1), (1024, 2), (300, 1), (400, 1)]] \
         == [256, 512, 300, 200]
-    monkeypatch.setattr(S, "ROWS_PER_CALL", 2)
+    monkeypatch.setitem(ctjax.backend._TABLE, "fast", backend("fast")._replace(rows_per_call=2))
     res = S.simulate(P, (table[0], U), x0=x0, dt=DT_COARSE[0], n_steps=8, max_steps=MAX_STEPS,
                      xp0=start[1], progress=True)
     assert "chunk 2/2" in capsys.readouterr().err
@@ -263,11 +270,11 @@ def test_singularity_screen_equals_the_exact_test(params):
     Q = jnp.stack([sol.q for sol in sols])
     exact = np.array([float(ctjax.fast.singularity_measure(params, q)) for q in Q])
     cuts = np.sqrt(np.sort(exact)[1:] * np.sort(exact)[:-1])  # between consecutive states
-    screen = jax.jit(lambda Q_, c: S._singular(params, S._MODELS["fast"], Q_, c))
+    screen = jax.jit(lambda Q_, c: SC.singular(params, backend("fast"), Q_, c))
     J = np.stack([np.asarray(ctjax.fast.passive_constraint_jacobian(params, q)) for q in Q])
-    np.testing.assert_allclose(S._inverse_frobenius(jnp.asarray(J)),
+    np.testing.assert_allclose(SC.inverse_frobenius(jnp.asarray(J)),
                                np.linalg.norm(np.linalg.inv(J), axis=(1, 2)), rtol=INV_RTOL)
-    for cond_max in [*cuts, S.COND_MAX, 0.5 * exact.min()]:
+    for cond_max in [*cuts, S.SINGULAR_COND, 0.5 * exact.min()]:
         assert np.asarray(screen(Q, cond_max)).tolist() == (exact >= cond_max).tolist(), (
             cond_max, exact)
 

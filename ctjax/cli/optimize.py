@@ -91,16 +91,16 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def _solve_jax(params, problem, xa_goal, args):
-    from ctjax.optimize import _initial_guess_jit, _solve_jit
+    from ctjax.optimize import compile_solver, initial_guess
 
     opts = SolverOptions(progress=not args.quiet, dynamics=args.dynamics, hessian=args.hessian,
                          **({} if args.max_iter is None else {"max_iter": args.max_iter}))
     t0 = time.perf_counter()
-    init = _initial_guess_jit(params, problem, xa_goal)
-    comp = _solve_jit.lower(params, problem, opts, xa_goal, init).compile()
+    init = initial_guess(params, problem, xa_goal, dynamics=opts.dynamics)
+    solver = compile_solver(params, problem, opts, xa_goal, init)
     compile_s = time.perf_counter() - t0
     t0 = time.perf_counter()
-    res = jax.block_until_ready(comp(params, xa_goal, init))
+    res = jax.block_until_ready(solver(params, xa_goal, init))
     solve_s = time.perf_counter() - t0
     it = int(res.iterations)
     h = res.history
@@ -163,7 +163,7 @@ def run(args: argparse.Namespace) -> int:
                                                           enumerate(EFFORT_NAMES)}})
     write_table(out / "nodes.csv", {"t": t_nodes, **{n: nodes[:, i] for i, n in enumerate(
         (*ACTIVE_NAMES, *("d" + a for a in ACTIVE_NAMES)))}})
-    t, X, q = segment_trajectory(params, problem, U, nodes)
+    t, X, q = segment_trajectory(params, problem, U, nodes, args.dynamics)
     cols = {"t": t}
     cols.update({n: X[:, i] for i, n in enumerate((*ACTIVE_NAMES,
                                                    *("d" + a for a in ACTIVE_NAMES)))})

@@ -36,10 +36,10 @@ from pathlib import Path
 
 import numpy as np
 
+from ctjax.backend import BACKENDS as DYNAMICS
 from ctjax.cli._common import add_params_option, load_params
 from ctjax.geometry import ACTIVE_NAMES, PASSIVE_NAMES
 from ctjax.io import InputError, read_table, write_table
-from ctjax.simulation import DYNAMICS
 from ctjax.trajectories import PATHS
 from ctjax.workspace import singularity_warning
 
@@ -155,8 +155,8 @@ def run(args: argparse.Namespace) -> int:
 
 
 def _run_paper(args: argparse.Namespace) -> int:
+    from ctjax.paper import paper_forward_check, write_paper_check
     from ctjax.plots.simulation import plot_paper_check
-    from ctjax.simulation import paper_forward_check, write_paper_check
 
     params = load_params(args.params)
     # The pipeline's default step is 0.002 s (tabulated every 0.001 s); --dt overrides it.

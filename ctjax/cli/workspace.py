@@ -35,7 +35,7 @@ from ctjax.cli._common import add_params_option, load_params
 from ctjax.cli.draw import parse_vector
 from ctjax.geometry import ACTIVE_NAMES
 from ctjax.io import atomic_path, write_table
-from ctjax.workspace import COND_MAX, REASONS, grid_axis, workspace_map
+from ctjax.workspace import REASONS, WORKSPACE_COND, grid_axis, workspace_map
 
 COMMAND = "workspace"
 HELP = "reachable workspace over a grid (slices, 3D cloud, CSV, volume)"
@@ -67,9 +67,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="samples per angle of --orientation-range (default 3)")
     p.add_argument("--combine", choices=("all", "any"), default="all",
                    help="several orientations: reachable at all (default) or at any")
-    p.add_argument("--cond-max", type=float, default=COND_MAX,
+    p.add_argument("--cond-max", type=float, default=WORKSPACE_COND,
                    help=f"cond(J_p) above which a node is too close to singular "
-                   f"(default {COND_MAX:g})")
+                   f"(default {WORKSPACE_COND:g})")
     p.add_argument("--output", required=True, type=Path, metavar="DIR",
                    help="folder for the figures, the grid CSV and workspace.json")
 

@@ -1,0 +1,109 @@
+"""Checks and outputs of a solution: the dense motion the optimiser sees
+(:func:`segment_trajectory`) and an independent re-simulation (:func:`verify`)."""
+
+from __future__ import annotations
+
+import functools
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from ctjax.backend import backend
+from ctjax.geometry import home_configuration
+from ctjax.optimize.problem import TrajOptProblem, start_state
+from ctjax.optimize.transcription import substep_efforts
+from ctjax.params import Params
+from ctjax.simulation import STATUS_NAMES, rollout_adaptive
+
+__all__ = ["segment_trajectory", "verify"]
+
+
+@functools.cache
+def _fk_path(dynamics: str):
+    """Jitted forward kinematics along rows ``xa`` (T, 6) from ``guess`` (18,), warm-started
+    row by row (a failed row keeps the last good guess); returns ``q`` (T, 24)."""
+    fk = backend(dynamics).forward_kinematics
+
+    def path(params, xa, guess):
+        def step(g, a):
+            sol = fk(params, a, g)
+            return jnp.where(sol.converged, sol.xp, g), sol.q
+
+        return jax.lax.scan(step, guess, xa)[1]
+
+    return jax.jit(path)
+
+
+def _segments_dense(params, problem, efforts, nodes, xp_nodes, dynamics):
+    """Every RK4 state (N, m, 12) of each segment integrated from its node state."""
+    step_fn = backend(dynamics).rk4_step
+    m = problem.steps_per_interval
+
+    def one(x, xp, a, b):
+        def step(c, j):
+            x, xp = c
+            x, xp, _ = step_fn(params, x, xp, *substep_efforts(a, b, j, m), problem.dt)
+            return (x, xp), x
+
+        return jax.lax.scan(step, (x, xp), jnp.arange(m))[1]
+
+    return jax.vmap(one)(nodes[:-1], xp_nodes, efforts[:-1], efforts[1:])
+
+
+_segments_dense_jit = jax.jit(_segments_dense, static_argnums=(1, 5))
+
+
+def segment_trajectory(params: Params, problem: TrajOptProblem, efforts, nodes, dynamics: str = "fast"):
+    """The motion the optimiser sees: each segment integrated from its node state by the
+    backend ``dynamics`` (:func:`ctjax.backend.backend`, as ``SolverOptions.dynamics``).
+
+    ``efforts`` (N+1, 6), ``nodes`` (N+1, 12).  Returns numpy ``(t (N·m + 1,),
+    X (N·m + 1, 12), q (N·m + 1, 24))`` at every RK4 step (``q`` by forward kinematics
+    along the path)."""
+    nodes = jnp.asarray(nodes)
+    home = home_configuration(params, problem.b_start, check=False)[:18]
+    fk_path = _fk_path(dynamics)
+    xp_nodes = fk_path(params, nodes[:, :6], home)[:, :18]
+    seg = _segments_dense_jit(params, problem, jnp.asarray(efforts), nodes, xp_nodes[:-1], dynamics)
+    X = np.concatenate([np.asarray(nodes[:1]), np.asarray(seg).reshape(-1, 12)])
+    q = np.asarray(fk_path(params, jnp.asarray(X[:, :6]), home))
+    t = np.linspace(0.0, problem.T, X.shape[0])
+    return t, X, q
+
+
+def verify(params: Params, problem: TrajOptProblem, efforts, xa_goal, pose_goal,
+           rtol: float = 1e-10, atol: float = 1e-12) -> dict:
+    """Re-simulate the efforts from the start (single shooting) with the simulator's
+    adaptive Dormand–Prince 5(4) integrator (:func:`ctjax.simulation.rollout_adaptive`,
+    tolerances ``rtol``, ``atol``), independent of the optimiser's fixed-step RK4, and
+    report the final errors: ``pose_error`` (max-norm of Q's pose minus the goal, m and
+    rad), ``velocity_error`` (max-norm of the final Ẋa), ``actuator_error``,
+    ``max_limit_excess`` along the motion (m or rad, ≤ 0 inside the limits), sampled at
+    every RK4 step time (the output grid also keeps steps off the efforts' kinks).
+
+    The open-loop motion is unstable (growth ≈ 12 1/s, measured by the paper check), so this
+    amplifies the RK4 model's discretisation error over the horizon; the errors say how
+    far the optimiser's discrete model is from the continuous dynamics.
+    """
+    x0 = start_state(params, problem)
+    xp0 = home_configuration(params, problem.b_start, check=False)[:18]
+    t_nodes = jnp.linspace(0.0, problem.T, problem.n_intervals + 1)
+    t_out = jnp.linspace(0.0, problem.T, problem.n_intervals * problem.steps_per_interval + 1)
+    res = _adaptive_jit(params, x0, xp0, t_nodes, jnp.asarray(efforts, jnp.float64), t_out, rtol, atol)
+    X = np.asarray(res.x)
+    xf = X[-1]
+    q_end = np.concatenate([np.asarray(res.xp[-1]), xf[:6]])  # the integrator's closed loop at T
+    b_min, b_max, beta_max = (float(v) for v in problem.limits(params))
+    excess = max(np.abs(X[:, :3]).max() - beta_max, X[:, 3:6].max() - b_max,
+                 b_min - X[:, 3:6].min())
+    return {"integrator": f"Dormand-Prince 5(4), rtol {rtol:g}, atol {atol:g} (adaptive, single shooting)",
+            "steps": int(res.n_steps), "status": STATUS_NAMES[int(res.status)],
+            "pose_error": float(np.abs(q_end[:6] - np.asarray(pose_goal)).max()),
+            "actuator_error": float(np.abs(xf[:6] - np.asarray(xa_goal)).max()),
+            "velocity_error": float(np.abs(xf[6:]).max()),
+            "max_limit_excess": float(excess), "kinematics_ok": bool(res.ok)}
+
+
+_adaptive_jit = jax.jit(lambda p, x0, xp0, tt, tu, to, rtol, atol: rollout_adaptive(
+    p, x0, xp0, tt, tu, to, rtol=rtol, atol=atol, cond_max=None), static_argnums=(6, 7))
