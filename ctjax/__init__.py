@@ -62,11 +62,13 @@ from ctjax.kinematics import (
 
 # trajectory optimisation
 from ctjax.optimize import (
+    CompiledSolver,
     SolverOptions,
     TrajOptError,
     TrajOptProblem,
     TrajOptResult,
     check_goal,
+    compile_solver,
     solve,
     solve_batch,
 )
@@ -153,7 +155,7 @@ __all__ += [  # simulation
 ]
 __all__ += ["bridges"]  # engine bridges
 __all__ += ["TrajOptProblem", "SolverOptions", "TrajOptResult", "TrajOptError", "check_goal",
-            "solve", "solve_batch"]  # trajectory optimisation
+            "solve", "solve_batch", "compile_solver", "CompiledSolver"]  # trajectory optimisation
 
 # Old names kept for one release (each read warns with the new name).
 from ctjax._deprecation import deprecated_attribute as _deprecated_attribute  # noqa: E402

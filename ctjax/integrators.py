@@ -1,5 +1,5 @@
 """Explicit Runge–Kutta steps with a loop-closure projection, shared by every dynamics
-implementation (the reference in :mod:`ctjax.simulation`, the fast path in :mod:`ctjax.fast`).
+implementation (the reference in :mod:`ctjax.backend`, the fast path in :mod:`ctjax.fast`).
 
 The state is ``x = [Xa, Ẋa]`` (12, ...) with any trailing batch axes (the fast path's column
 layout); the passive coordinates ``xp`` (18, ...), or any pytree of arrays that the callables

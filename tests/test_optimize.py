@@ -1,4 +1,4 @@
-"""Trajectory optimisation (issue 5) on the small version of the benchmark problem
+"""Trajectory optimisation on the small version of the benchmark problem
 (``trajopt_small``): ctjax's solver feasible, at IPOPT's optimum, from two starts, batched
 as one at a time; unreachable goals and the command line's errors.  The derivatives it
 relies on are checked in ``test_optimize_derivatives.py``.
@@ -21,6 +21,7 @@ from trajopt_small import FEASIBLE, OPTS, OPTS_EXACT, SAME_OPTIMUM, SMALL
 from ctjax.optimize import (
     TrajOptError,
     check_goal,
+    compile_solver,
     initial_guess,
     solve,
     solve_batch,
@@ -38,8 +39,27 @@ def init(small_init):
 
 
 @pytest.fixture(scope="module")
-def jax_solution(params, goal, init):
-    return solve(params, SMALL, OPTS, xa_goal=goal, init=init)
+def compiled(params, goal, init):
+    """The small problem's solver, compiled once ahead of time for the module."""
+    return compile_solver(params, SMALL, OPTS, goal, init)
+
+
+@pytest.fixture(scope="module")
+def jax_solution(params, goal, init, compiled):
+    return compiled(params, goal, init)
+
+
+def test_compile_solver_times_its_stages_and_solves_without_recompiling(params, goal, init, compiled):
+    """``compile_solver`` reports trace, lowering and XLA seconds (their sum is
+    ``compile_s``); a call with other inputs of the same shapes reuses the compilation
+    (the compiled program refuses other shapes instead of compiling again)."""
+    assert compiled.trace_s > 0 and compiled.lower_s > 0 and compiled.xla_s > 0
+    assert compiled.compile_s == pytest.approx(compiled.trace_s + compiled.lower_s + compiled.xla_s)
+    assert not compiled.batched and compiled.problem == SMALL and compiled.options == OPTS
+    with pytest.raises(ValueError, match=r"xa_goal must have shape \(6,\)"):
+        compile_solver(params, SMALL, OPTS, jnp.zeros(5), init)
+    with pytest.raises(TypeError):
+        compiled(params, goal, tuple(a[:-1] for a in init))  # other shapes: no silent recompile
 
 
 def test_jax_solution_feasible(jax_solution, params, goal):
@@ -71,20 +91,20 @@ def test_inverse_dynamics_start_reaches_the_same_optimum(params, goal, jax_solut
     constraints nearly satisfied, where the earlier ℓ1-merit line search crawled) the
     filter line search ends at the zero-efforts start's minimiser."""
     init_id = initial_guess(params, SMALL, goal)
-    r = solve(params, SMALL, OPTS, xa_goal=goal, init=init_id)
+    r = solve(params, SMALL, OPTS, xa_goal=goal, init=init_id)  # the jitted entry point
     assert float(r.violation) <= FEASIBLE and bool(r.kinematics_ok)
     rel = abs(float(r.cost) - float(jax_solution.cost)) / float(jax_solution.cost)
     assert rel < SAME_OPTIMUM, (float(r.cost), float(jax_solution.cost))
 
 
-def test_batch_equals_one_at_a_time(params, jax_solution, goal, init):
+def test_batch_equals_one_at_a_time(params, jax_solution, goal, init, compiled):
     """A vmapped solve over goals gives each goal's unbatched answer."""
     other = dataclass_goal(params, (0.0, 0.01, 0.0), (0.0, -0.04, 0.0))
     goals = jnp.stack([goal, other])
     inits = [initial_guess(params, SMALL, g, "zero") for g in goals]
     stacked = tuple(jnp.stack([i[j] for i in inits]) for j in range(3))
     rb = solve_batch(params, SMALL, goals, OPTS, init=stacked)
-    r2 = solve(params, SMALL, OPTS, xa_goal=other, init=inits[1])
+    r2 = compiled(params, other, inits[1])
     for k, r in enumerate((jax_solution, r2)):
         assert bool(rb.converged[k])
         np.testing.assert_allclose(np.asarray(rb.efforts[k]), np.asarray(r.efforts),
@@ -145,7 +165,7 @@ def test_cli_rejects_the_other_methods_options(tmp_path, capsys):
 
 
 def test_summary_keys_documented():
-    """summary.json keys promised by the issue are written by the CLI (source check)."""
+    """summary.json keys the command documents are written by the CLI (source check)."""
     import inspect
 
     from ctjax.cli import optimize as cli

@@ -1,4 +1,4 @@
-"""Derivatives the trajectory optimiser (issue 5) relies on, on the small problem of
+"""Derivatives the trajectory optimiser relies on, on the small problem of
 ``trajopt_small``: the effort cost, the continuity Jacobian, the constraints' curvature.
 
 Its own file so that pytest-xdist (``--dist loadfile``) runs it beside the solver's tests
@@ -40,7 +40,7 @@ def test_effort_cost_is_exact_integral():
 
 def test_cost_gradient_matches_finite_differences(small_init):
     """The solver's cost gradient in the controls, ``2Hu``, vs central differences of
-    :func:`effort_cost` (the issue's gradient check; the cost is the exact integral)."""
+    :func:`effort_cost` (the cost is the exact integral)."""
     eff = small_init[0]
     nu = _index(SMALL).nu
     u = eff.reshape(-1) + 1.0  # away from zero, where the gradient would vanish

@@ -101,8 +101,6 @@ def sharded_subprocess(tmp_path_factory, params, table, start):
         import jax, numpy as np
         import ctjax
         from ctjax import simulation as S
-from ctjax.simulation import screen as SC
-from ctjax.simulation.batch import default_chunk
         warnings.simplefilter("ignore")
         assert len(jax.devices()) == 4, jax.devices()
         d = np.load({str(folder / "inputs.npz")!r})

@@ -1,4 +1,4 @@
-"""The small version of the trajectory-optimisation benchmark (issue 5) that the tests solve.
+"""The small version of the trajectory-optimisation benchmark that the tests solve.
 
 T = 0.15 s, 3 control intervals, RK4 with dt = 50 ms (1 step per interval), a small goal:
 the same structure as the full problem (multiple shooting, limits, goal at rest), small
@@ -15,5 +15,5 @@ SMALL = TrajOptProblem(T=0.15, n_intervals=3, dt=0.05, goal_shift=(0.01, 0.005, 
 OPTS = SolverOptions(max_iter=100)
 OPTS_EXACT = SolverOptions(max_iter=60, hessian="exact")
 
-SAME_OPTIMUM = 1e-3     # relative cost difference the issue asks for (both feasible)
-FEASIBLE = 1e-6         # goal pose / final velocity / continuity tolerance of the issue
+SAME_OPTIMUM = 1e-3     # relative cost difference accepted as the same optimum (both feasible)
+FEASIBLE = 1e-6         # goal pose / final velocity / continuity tolerance of a feasible answer

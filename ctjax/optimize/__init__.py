@@ -49,6 +49,7 @@ Units: SI throughout (rad, m, s, N·m, N).
 
 from __future__ import annotations
 
+from ctjax._deprecation import deprecated_alias
 from ctjax.optimize.guess import initial_guess
 from ctjax.optimize.problem import (
     EFFORT_WEIGHTS,
@@ -67,13 +68,17 @@ from ctjax.optimize.problem import (
     start_state,
 )
 from ctjax.optimize.solver import CompiledSolver, compile_solver, solve, solve_batch
-from ctjax.optimize.transcription import continuity, rollout, segment_rollout
+from ctjax.optimize.transcription import continuity, segment_rollout, single_shooting_rollout
 from ctjax.optimize.verify import segment_trajectory, verify
 
 __all__ = [
     "TrajOptProblem", "SolverOptions", "TrajOptResult", "History", "TrajOptError",
     "EFFORT_WEIGHTS", "HESSIANS", "goal_pose", "goal_actuators", "start_state", "effort_hessian",
-    "effort_cost", "initial_guess", "segment_rollout", "continuity", "rollout",
+    "effort_cost", "initial_guess", "segment_rollout", "continuity", "single_shooting_rollout",
     "solve", "solve_batch", "compile_solver", "CompiledSolver", "check_goal", "limit_violations",
     "segment_trajectory", "verify",
 ]
+
+# Old name (one release): ``ctjax.rollout`` is the simulator's fixed-step rollout.
+rollout = deprecated_alias(single_shooting_rollout, "ctjax.optimize.rollout",
+                           "ctjax.optimize.single_shooting_rollout")

@@ -13,7 +13,7 @@ the constraints' curvature the model leaves out — the full benchmark problem (
 segments) converges in 15 trial points, the small test problem (50 ms segments) in about
 55.  With ``hessian="exact"``, once the violation is below ``SolverOptions.exact_below``
 ``W`` also holds the constraints' curvature ``Σ_k ∇²(λ_kᵀΦ_k)``
-(:func:`_segments_curvature`), and the reduced Hessian is shifted to be positive
+(:func:`~ctjax.optimize.curvature.segments_curvature`), and the reduced Hessian is shifted to be positive
 definite (inertia correction): the small problem then takes 14–16 trial points, but a
 curvature evaluation costs 30–100 s on the full one.  Newton from the start does not
 work: far from feasibility the multipliers are large and poor, the curvature they weight
@@ -402,7 +402,7 @@ def solve_batch(params: Params, problem: TrajOptProblem, xa_goals: jax.Array,
     return _solve_batch_jit(params, problem, opts, xa_goals, init)
 
 
-@dataclasses.dataclass(frozen=True)
+@dataclasses.dataclass(frozen=True, eq=False)
 class CompiledSolver:
     """The solver compiled for one problem, options and input shapes (:func:`compile_solver`).
 

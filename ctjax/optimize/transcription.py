@@ -21,7 +21,7 @@ from ctjax.backend import backend
 from ctjax.optimize.problem import TrajOptProblem
 from ctjax.params import Params
 
-__all__ = ["segment_rollout", "continuity", "rollout"]
+__all__ = ["segment_rollout", "continuity", "single_shooting_rollout"]
 
 
 class Index(NamedTuple):
@@ -188,8 +188,8 @@ def next_warm_starts(xp, xpe):
     return jnp.concatenate([xp[:1], xpe[:-1]], axis=0)
 
 
-def rollout(params: Params, problem: TrajOptProblem, x_start, efforts, xp_start=None,
-            dynamics: str = "fast"):
+def single_shooting_rollout(params: Params, problem: TrajOptProblem, x_start, efforts, xp_start=None,
+                            dynamics: str = "fast"):
     """Single-shooting simulation of the whole horizon, every RK4 step of the backend
     ``dynamics``, from ``x_start`` (12,) under node efforts (N+1, 6).
 
