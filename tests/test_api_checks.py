@@ -83,6 +83,8 @@ def test_simulators_check_their_arguments(params):
         S.rollout_adaptive(params, X12, jnp.zeros(17), TABLE_T, u, TABLE_T)
     with pytest.raises(TypeError, match=r"ctjax\.rollout: params must be a ctjax\.Params"):
         S.rollout({"m_Q": 1.0}, X12, XP, TABLE_T, u, 0.01, 4, max_steps=4)
+    with pytest.raises(TypeError, match=r"ctjax\.simulate: params must be a ctjax\.Params"):
+        ctjax.simulate({"m_Q": 1.0}, (TABLE_T, u), dt=0.01)
 
 
 def _one_case_per_function():

@@ -20,6 +20,7 @@ from typing import Any, NamedTuple
 import jax
 import jax.numpy as jnp
 
+from ctjax._api import public
 from ctjax.backend import Backend, backend
 from ctjax.params import Params
 from ctjax.runtime import ensure_x64
@@ -205,6 +206,7 @@ def _assemble(outs: list[SimulationResult]) -> SimulationResult:
     return res._replace(t=res.t[0])
 
 
+@public(jit=False)  # Python-level batching and chunking around the jitted rollouts
 def simulate(
     params: Params,
     efforts: tuple[Any, Any],
