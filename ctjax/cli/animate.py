@@ -41,7 +41,7 @@ from ctjax.cli._common import (
 from ctjax.geometry import ACTIVE_NAMES, COORD_NAMES, constraint_residual
 from ctjax.inverse_dynamics import follow_path
 from ctjax.io import InputError, check_output, read_header, read_table
-from ctjax.workspace import COND_MAX, singularity_warning
+from ctjax.workspace import WORKSPACE_COND, singularity_warning
 
 COMMAND = "animate"
 HELP = "animate a motion CSV (robot, time stamp, efforts, cond(J_p)) as GIF or MP4"
@@ -62,8 +62,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="frames per second of motion time (default 20)")
     p.add_argument("--dpi", type=number(int, low=1, high=MAX_DPI, name="int"), default=80,
                    help=f"resolution (default 80, at most {MAX_DPI})")
-    p.add_argument("--cond-max", type=number(float, low=1.0, name="float"), default=COND_MAX,
-                   help=f"warn above this cond(J_p) (default {COND_MAX:g}, at least 1)")
+    p.add_argument("--cond-max", type=number(float, low=1.0, name="float"), default=WORKSPACE_COND,
+                   help=f"warn above this cond(J_p) (default {WORKSPACE_COND:g}, at least 1)")
     p.add_argument("--quiet", action="store_true", help="no progress line, nothing on stdout")
 
 

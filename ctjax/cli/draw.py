@@ -29,7 +29,7 @@ from ctjax.geometry import ACTIVE_NAMES
 from ctjax.inverse_dynamics import follow_path
 from ctjax.io import check_output
 from ctjax.kinematics import KinematicsError
-from ctjax.workspace import COND_MAX, singularity_warning, within_limits
+from ctjax.workspace import WORKSPACE_COND, singularity_warning, within_limits
 
 COMMAND = "draw"
 HELP = "3D drawing of the robot at given actuators (PNG)"
@@ -43,8 +43,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     add_vector(p, "--actuators", ("BETA1", "BETA2", "BETA3", "B1", "B2", "B3"),
                default=[0.0, 0.0, 0.0, 0.35, 0.35, 0.35],
                help="actuator values, rad and m (default: the home pose, b = 0.35 m)")
-    p.add_argument("--cond-max", type=number(float, low=1.0, name="float"), default=COND_MAX,
-                   help=f"warn above this cond(J_p) (default {COND_MAX:g}, at least 1)")
+    p.add_argument("--cond-max", type=number(float, low=1.0, name="float"), default=WORKSPACE_COND,
+                   help=f"warn above this cond(J_p) (default {WORKSPACE_COND:g}, at least 1)")
     p.add_argument("--elev", type=finite_float, default=18.0, help="view elevation, degrees")
     p.add_argument("--azim", type=finite_float, default=-60.0, help="view azimuth, degrees")
     p.add_argument("--output", required=True, type=Path, metavar="robot.png",

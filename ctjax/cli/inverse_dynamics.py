@@ -34,7 +34,7 @@ from ctjax.geometry import ACTIVE_NAMES, PASSIVE_NAMES
 from ctjax.inverse_dynamics import METHODS, follow_path, inverse_dynamics
 from ctjax.io import InputError, check_output, iter_table, open_table
 from ctjax.kinematics import ACCEPT_TOL
-from ctjax.workspace import COND_MAX, SingularityWarning, condition_numbers
+from ctjax.workspace import WORKSPACE_COND, SingularityWarning, condition_numbers
 
 COMMAND = "inverse-dynamics"
 HELP = "efforts T1..3, F1..3 and reactions along a motion (CSV in, CSV out)"
@@ -112,7 +112,7 @@ def run(args: argparse.Namespace) -> int:
                 raise InputError(f"{args.input}: line {tab['_line'][k]}: non-finite efforts (singular "
                                  "configuration?); no output written")
             cond = condition_numbers(params, q)
-            bad = ~(cond <= COND_MAX)
+            bad = ~(cond <= WORKSPACE_COND)
             if bad.any():
                 n_bad += int(bad.sum())
                 if first_bad is None:
@@ -132,7 +132,7 @@ def run(args: argparse.Namespace) -> int:
     if n_bad:
         warnings.warn(
             f"{args.input}: passes close to a singular configuration: cond(J_p) exceeds "
-            f"{COND_MAX:g} on {n_bad} of {rows} rows, first at t = {first_bad:.4g} s; "
+            f"{WORKSPACE_COND:g} on {n_bad} of {rows} rows, first at t = {first_bad:.4g} s; "
             f"largest {worst[0]:.4g} at t = {worst[1]:.4g} s", SingularityWarning, stacklevel=1)
     print(f"wrote {args.output}: {rows} rows ({args.method}); peak |T| = "
           f"{peak[:3].max():.4g} N m, peak |F| = {peak[3:].max():.4g} N")

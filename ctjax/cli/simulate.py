@@ -37,10 +37,10 @@ from pathlib import Path
 
 import numpy as np
 
+from ctjax.backend import BACKENDS as DYNAMICS
 from ctjax.cli._common import add_alias, add_params_option, check_steps, load_params, positive_float
 from ctjax.geometry import ACTIVE_NAMES, PASSIVE_NAMES
 from ctjax.io import InputError, check_output, read_json, read_table, write_table
-from ctjax.simulation import DYNAMICS
 from ctjax.trajectories import PATHS
 from ctjax.workspace import singularity_warning
 
@@ -158,8 +158,8 @@ def run(args: argparse.Namespace) -> int:
 
 
 def _run_paper(args: argparse.Namespace) -> int:
+    from ctjax.paper import paper_forward_check, write_paper_check
     from ctjax.plots.simulation import plot_paper_check
-    from ctjax.simulation import paper_forward_check, write_paper_check
 
     if args.efforts is not None or args.initial is not None:
         raise ValueError("--paper runs its own efforts and start: drop --input / --initial")
