@@ -4,7 +4,7 @@ Usage::
 
     PYTHONPATH=. python benchmarks/run.py [--quick] [--json FILE]
 
-Measures, on this machine and in this run (issue 6):
+Measures, on this machine and in this run:
 
 (a) reduced forward dynamics (accelerations from a closed state and efforts): one
     jitted call (``Params`` as an argument, and again with the robot fixed: closed

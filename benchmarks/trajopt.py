@@ -1,4 +1,4 @@
-"""Benchmark of issue 5: the minimum-effort problem solved by ctjax and by CasADi + IPOPT.
+"""The minimum-effort problem solved by ctjax and by CasADi + IPOPT.
 
 Same machine, same run, same discretised problem (the defaults of
 ``ctjax.optimize.TrajOptProblem``: T = 1 s, 50 intervals, RK4 1 ms) and the same start

@@ -1,4 +1,4 @@
-"""Minimum-effort motion to a goal pose (issue 5; no paper figure: an extension of the
+"""Minimum-effort motion to a goal pose (no paper figure: an extension of the
 paper's inverse/forward dynamics study, Fig. 9-12, to optimal control).
 
 Solves the benchmark problem (``ctjax.optimize.TrajOptProblem`` defaults: from home at

@@ -1,4 +1,4 @@
-"""Drawing, animation, workspace and singularity maps (issue 7).
+"""Drawing, animation, workspace and singularity maps.
 
 Checks compare with something independent of the code under test: the MODEL.md
 closed-form home pose and joint formulas, the triangle inequality on each leg's
