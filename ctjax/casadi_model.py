@@ -1,7 +1,7 @@
 """The CT-3RPRS dynamics in CasADi symbols: an independent model for the IPOPT baseline.
 
-Written separately from the JAX code (the same MODEL.md conventions, not the same
-functions), so that agreeing with ctjax's numbers is a third independent check:
+Written separately from the JAX code (the same robot description, :mod:`ctjax.robot`, and
+``docs/conventions.md``, not the same functions), so that agreeing with ctjax's numbers is a third independent check:
 
 * geometry: body frames of the 14 bodies and the 18 loop constraints ``f(q)`` (Eq. 1–9);
 * Euler–Lagrange (Eq. 22–29): kinetic energy ``T`` from the COM velocities and the
@@ -24,11 +24,10 @@ import math
 import casadi as ca
 import numpy as np
 
+from ctjax import robot
 from ctjax.params import Params
 
 __all__ = ["CasadiModel"]
-
-_GAMMA = (0.0, 2.0 * math.pi / 3.0, -2.0 * math.pi / 3.0)
 
 
 def _rx(a):
@@ -85,11 +84,9 @@ class CasadiModel:
     """
 
     def __init__(self, params: Params, *, fk_tol: float = 1e-13):
-        P = {k: float(np.asarray(getattr(params, k))) for k in (
-            "r_Q", "r_o", "l_u", "l_d", "h_r", "h_s", "r_p", "d_CQ", "d_CRA", "d_CLu",
-            "d_CLd", "m_Q", "m_BA", "m_RA", "m_SA", "m_u", "m_d", "g")}
-        I = {k: np.asarray(getattr(params, k), dtype=float) for k in (
-            "I_Q", "I_BA", "I_RA", "I_SA", "I_Lu", "I_Ld")}
+        values = {k: np.asarray(v, dtype=float) for k, v in params.to_dict().items()}
+        P = {k: float(v) for k, v in values.items() if v.ndim == 0}
+        I = {k: v for k, v in values.items() if v.ndim == 2}
         self.P = P
         q = ca.SX.sym("q", 24)
         qd = ca.SX.sym("qd", 24)
@@ -159,38 +156,44 @@ class CasadiModel:
                                ["x", "xp_guess", "u0", "u1", "dt"], ["x_next", "xp_next"])
 
     @staticmethod
-    def _bodies(P, I, q):
-        """Rotations, COMs, masses, inertias of the 14 bodies (MODEL.md order) and f(q)."""
+    def _frames(P, q):
+        """The frames of :data:`ctjax.robot.FRAMES`: 4×4 SX for Q and P, lists of 3 per leg."""
         H_Q, H_P = _pose(q[0:6]), _pose(q[6:12])
         au, ad, beta, b = q[12:15], q[15:18], q[18:21], q[21:24]
-        Rs = [H_Q[:3, :3], H_P[:3, :3]]
-        coms = [H_Q[:3, :3] @ ca.DM([0, -P["d_CQ"], 0]) + H_Q[:3, 3], H_P[:3, 3]]
-        RA, SA, Lu, Ld, fd, fu = [], [], [], [], [], []
-        for i, gm in enumerate(_GAMMA):
+        angle = {"Lu": au, "Ld": ad}
+        H = {"Q": [H_Q], "P": [H_P], "RA": [], "SA": [], "Lu": [], "Ld": []}
+        for i, gm in enumerate(robot.LEG_ANGLES):
             H_leg = H_P @ _R4(ca.DM(_ry(gm)))
-            H_RA = H_leg @ _T([0, 0, P["r_p"]]) @ _R4(_rz(beta[i]))
-            H_SA = H_leg @ _T([0, 0, b[i]]) @ _R4(_rz(beta[i]))
-            H_Lu = H_leg @ _dh(beta[i] - math.pi / 2, b[i], -P["h_r"], -math.pi / 2) @ _R4(
-                _rz(au[i]))
-            H_Ld = H_leg @ _dh(beta[i] + math.pi / 2, b[i], -P["h_r"], -math.pi / 2) @ _R4(
-                _rz(ad[i]))
-            RA.append((H_RA[:3, :3], H_RA[:3, :3] @ ca.DM([0, 0, P["d_CRA"]]) + H_RA[:3, 3]))
-            SA.append((H_SA[:3, :3], H_SA[:3, 3]))
-            Lu.append((H_Lu[:3, :3], H_Lu[:3, :3] @ ca.DM([0, P["d_CLu"], 0]) + H_Lu[:3, 3]))
-            Ld.append((H_Ld[:3, :3], H_Ld[:3, :3] @ ca.DM([0, P["d_CLd"], 0]) + H_Ld[:3, 3]))
-            Ry = ca.DM(_ry(gm))
-            A_i = Ry @ ca.DM([0, P["h_s"], P["r_o"]])
-            C_i = H_Q[:3, :3] @ (Ry @ ca.DM([0, -P["h_s"], P["r_Q"]])) + H_Q[:3, 3]
-            fd.append(H_Ld[:3, 3] + P["l_d"] * H_Ld[:3, 1] - A_i)
-            fu.append(H_Lu[:3, 3] + P["l_u"] * H_Lu[:3, 1] - C_i)
-        for group in (RA, SA, Lu, Ld):
-            Rs += [r for r, _ in group]
-            coms += [c for _, c in group]
-        masses = [P["m_Q"], P["m_BA"]] + [P["m_RA"]] * 3 + [P["m_SA"]] * 3 + [P["m_u"]] * 3 + [
-            P["m_d"]] * 3
-        inertias = [I["I_Q"], I["I_BA"]] + [I["I_RA"]] * 3 + [I["I_SA"]] * 3 + [
-            I["I_Lu"]] * 3 + [I["I_Ld"]] * 3
-        return Rs, coms, masses, inertias, ca.vertcat(*fd, *fu)
+            H["RA"].append(H_leg @ _T([0, 0, P["r_p"]]) @ _R4(_rz(beta[i])))
+            H["SA"].append(H_leg @ _T([0, 0, b[i]]) @ _R4(_rz(beta[i])))
+            for link in ("Lu", "Ld"):
+                H[link].append(H_leg @ _dh(beta[i] + robot.HINGE_THETA[link], b[i], -P["h_r"],
+                                           -math.pi / 2) @ _R4(_rz(angle[link][i])))
+        return H
+
+    @staticmethod
+    def _bodies(P, I, q):
+        """Rotations, COMs, masses, inertias of the 14 bodies (order
+        :data:`ctjax.robot.BODY_NAMES`) and f(q) (order :data:`ctjax.robot.CLOSURES`)."""
+        H = CasadiModel._frames(P, q)
+        Rs, coms, masses, inertias = [], [], [], []
+        for body in robot.BODIES:
+            c = ca.DM(robot.vector(body.com, P))
+            for Hb in H[body.frame]:
+                Rs.append(Hb[:3, :3])
+                coms.append(Hb[:3, :3] @ c + Hb[:3, 3] if np.any(np.asarray(c)) else Hb[:3, 3])
+                masses.append(P[body.mass])
+                inertias.append(I[body.inertia])
+        f = []
+        for cl in robot.CLOSURES:
+            frame, spec = robot.POINTS[cl.point]
+            for i, gm in enumerate(robot.LEG_ANGLES):
+                point = ca.DM(_ry(gm)) @ ca.DM(robot.vector(spec, P))
+                if frame == "Q":
+                    point = H["Q"][0][:3, :3] @ point + H["Q"][0][:3, 3]
+                H_L = H[cl.link][i]
+                f.append(H_L[:3, 3] + P[cl.length] * H_L[:3, 1] - point)
+        return Rs, coms, masses, inertias, ca.vertcat(*f)
 
     def segment(self, m: int, dt: float) -> ca.Function:
         """Φ(x0 (12,), xp0 (18,), u0 (6,), u1 (6,)) -> (x_end, xp_end): ``m`` RK4 steps of

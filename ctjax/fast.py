@@ -67,11 +67,13 @@ import jax.numpy as jnp
 import numpy as np
 from jax import lax
 
+from ctjax import robot
 from ctjax.dynamics import ReducedModel
-from ctjax.geometry import LEG_ANGLES, home_configuration
+from ctjax.geometry import _home_configuration as home_configuration
 from ctjax.integrators import linear_inputs, rk4
 from ctjax.kinematics import _MAX_ITER, ACCEPT_TOL, NEWTON_TOL, KinematicsSolution
 from ctjax.params import Params
+from ctjax.robot import LEG_ANGLES
 
 __all__ = [
     "forward_kinematics", "forward_dynamics", "reduced_model_fast", "state_derivative",
@@ -200,7 +202,6 @@ class _Leg(NamedTuple):
     y: tuple
     z: tuple
     r: tuple    # tip relative to P's origin
-    com: tuple  # COM relative to P's origin
 
 
 class _Geo(NamedTuple):
@@ -217,7 +218,28 @@ class _Geo(NamedTuple):
     s: tuple    # platform joints C_i relative to Q's origin
 
 
-def _link(params, ex, ey, ez, cb, sb, b, cs_angle, length, d_com, sign):
+def _length(params: Params, link: str):
+    """Length (m) of the link frame ``link``'s closure, from :data:`ctjax.robot.CLOSURES`."""
+    return getattr(params, _LENGTH[link])
+
+
+_LENGTH = {cl.link: cl.length for cl in robot.CLOSURES}
+
+
+def _leg_point(params: Params, name: str):
+    """``Ry(γ_i) p`` (V3 over legs, (3, 1) arrays or scalars) for a point of
+    :data:`ctjax.robot.POINTS`; zero components of ``p`` build nothing."""
+    x, y, z = robot.vector(robot.POINTS[name][1], params, None)
+    cg, sg = jnp.asarray(_CG), jnp.asarray(_SG)
+
+    def comb(a, ca, b, cb):  # a * ca + b * cb, skipping absent terms
+        terms = [t * c for t, c in ((a, ca), (b, cb)) if t is not None]
+        return sum(terms[1:], terms[0]) if terms else jnp.zeros((3, 1))
+
+    return (comb(x, cg, z, sg), jnp.zeros((3, 1)) if y is None else y, comb(x, -sg, z, cg))
+
+
+def _link(params, ex, ey, ez, cb, sb, b, cs_angle, length, sign):
     """Link frame ``H_P Ry(γ) DH(β ± π/2, b, −h_r, −π/2) Rz(angle)`` in closed form.
 
     In the leg frame (``sign`` = +1 lower, −1 upper), with ``β`` the actuator angle:
@@ -234,7 +256,7 @@ def _link(params, ex, ey, ez, cb, sb, b, cs_angle, length, d_com, sign):
     x = world((-sign * ca * sb, sign * ca * cb, -sa))
     y = world((sign * sa * sb, -sign * sa * cb, -ca))
     z = world((-sign * cb, -sign * sb, 0.0))
-    return _Leg(o, x, y, z, _add(o, _mul(length, y)), _add(o, _mul(d_com, y)))
+    return _Leg(o, x, y, z, _add(o, _mul(length, y)))
 
 
 def _geometry(params: Params, c: _Cfg) -> _Geo:
@@ -244,18 +266,17 @@ def _geometry(params: Params, c: _Cfg) -> _Geo:
     ey = tuple(jnp.broadcast_to(a, (3,) + jnp.shape(a)) for a in RP[1])
     ez = _add(_mul(sg, RP[0]), _mul(cg, RP[2]))  # rail axis
     cb, sb = c.beta
-    up = _link(params, ex, ey, ez, cb, sb, c.b, c.au, params.l_u, params.d_CLu, -1.0)
-    lo = _link(params, ex, ey, ez, cb, sb, c.b, c.ad, params.l_d, params.d_CLd, 1.0)
+    up = _link(params, ex, ey, ez, cb, sb, c.b, c.au, _length(params, "Lu"), -1.0)
+    lo = _link(params, ex, ey, ez, cb, sb, c.b, c.ad, _length(params, "Ld"), 1.0)
     # C_i − Q = R_Q Ry(γ) [0, −h_s, r_Q] (Eq. 3)
-    s = _add(_mul(sg * params.r_Q, c.RQ[0]), _mul(-params.h_s, c.RQ[1]),
-             _mul(cg * params.r_Q, c.RQ[2]))
+    s = _rot(c.RQ, _leg_point(params, "C"))
     return _Geo(c.pQ, c.RQ, c.pP, RP, ex, ez, cb, sb, up, lo, s)
 
 
 def _base_points(params: Params):
     """``A_i = Ry(γ_i) [0, h_s, r_o]`` (Eq. 1), V3 over legs."""
-    cg, sg = jnp.asarray(_CG), jnp.asarray(_SG)
-    return (sg * params.r_o, jnp.broadcast_to(params.h_s, (3, 1)), cg * params.r_o)
+    x, y, z = _leg_point(params, "A")
+    return (x, jnp.broadcast_to(y, (3, 1)), z)
 
 
 def _residuals(params: Params, g: _Geo):
@@ -500,49 +521,70 @@ def _constraint_rate(params: Params, g: _Geo, u):
 
 
 # ---------------------------------------------------------- body kinematics
-_BODIES = ("Q", "BA", "RA", "SA", "Lu", "Ld")
+# The bodies of ctjax.robot.BODIES, by name; every per-body dict below is keyed by these.
+_BODIES = tuple(b.name for b in robot.BODIES)
+_PER_LEG = {b.name: b.per_leg for b in robot.BODIES}
 
 
-def _body_rotations(g: _Geo):
-    """Columns of each body's rotation (MODEL.md body table); legs along the last axis."""
+def _frame_rotations(g: _Geo):
+    """Columns of the rotation of every frame of :data:`ctjax.robot.FRAMES`; legs along the
+    second to last axis."""
     ey = tuple(jnp.broadcast_to(c, (3,) + jnp.shape(c)) for c in g.RP[1])
     xs = _add(_mul(g.cb, g.ex), _mul(g.sb, ey))     # (L Rz(β)) columns
     ys = _sub(_mul(g.cb, ey), _mul(g.sb, g.ex))
     R_act = (xs, ys, g.ez)
-    return {"Q": g.RQ, "BA": g.RP, "RA": R_act, "SA": R_act,
+    return {"Q": g.RQ, "P": g.RP, "RA": R_act, "SA": R_act,
             "Lu": (g.up.x, g.up.y, g.up.z), "Ld": (g.lo.x, g.lo.y, g.lo.z)}
+
+
+def _body_rotations(g: _Geo):
+    """Columns of each body's rotation (the rotation of its frame), by body name."""
+    R = _frame_rotations(g)
+    return {b.name: R[b.frame] for b in robot.BODIES}
+
+
+def _frame_velocities(params: Params, g: _Geo, b, u):
+    """World velocity of the origin and angular velocity ``(v, ω)`` of every frame of
+    :data:`ctjax.robot.FRAMES` for the twist ``u``; per-leg frames have a leg axis."""
+    vQ, wQ, vP, wP, dau, dad, dbeta, db = u
+    xvP, xwP = _expand(vP), _expand(wP)
+    w_act = _add(xwP, _mul(dbeta, g.ez))          # RA, SA and the hinges turn with β
+    v_SA = _add(xvP, _cross(xwP, _mul(b, g.ez)), _mul(db, g.ez))
+
+    def link(leg, da):  # the hinge rides on the carriage; the link turns about its z
+        return (_add(xvP, _cross(w_act, leg.o), _mul(db, g.ez)), _add(w_act, _mul(da, leg.z)))
+
+    return {
+        "Q": (vQ, wQ),
+        "P": (vP, wP),
+        "RA": (_add(xvP, _cross(xwP, _mul(params.r_p, g.ez))), w_act),
+        "SA": (v_SA, w_act),
+        "Lu": link(g.up, dau),
+        "Ld": link(g.lo, dad),
+    }
 
 
 def _all_body_velocities(params: Params, g: _Geo, b, u):
     """World COM velocity and angular velocity of every body for the twist ``u``.
 
     A dict over ``_BODIES`` of ``(v, ω)`` V3s; the per-leg bodies have a leg axis.
+    ``v = v_frame + ω × (R c)`` with ``c`` the COM in the body's frame.
     """
-    vQ, wQ, vP, wP, dau, dad, dbeta, db = u
-    xvP, xwP = _expand(vP), _expand(wP)
-    w_act = _add(xwP, _mul(dbeta, g.ez))          # RA, SA and the hinges turn with β
-    com_Q = _mul(-params.d_CQ, g.RQ[1])
-    r_RA = _mul(params.r_p + params.d_CRA, g.ez)  # on the rail axis: β does not move it
-    r_SA = _mul(b, g.ez)
-
-    def link(leg, da):
-        w = _add(w_act, _mul(da, leg.z))
-        v = _add(xvP, _cross(w_act, leg.com), _mul(db, g.ez),
-                 _cross(_mul(da, leg.z), _sub(leg.com, leg.o)))
-        return v, w
-
-    return {
-        "Q": (_add(vQ, _cross(wQ, com_Q)), wQ),
-        "BA": (vP, wP),
-        "RA": (_add(xvP, _cross(xwP, r_RA)), w_act),
-        "SA": (_add(xvP, _cross(xwP, r_SA), _mul(db, g.ez)), w_act),
-        "Lu": link(g.up, dau),
-        "Ld": link(g.lo, dad),
-    }
+    F = _frame_velocities(params, g, b, u)
+    R = _frame_rotations(g)
+    out = {}
+    for body in robot.BODIES:
+        v, w = F[body.frame]
+        terms = [_mul(c, R[body.frame][i]) for i, c in enumerate(robot.vector(body.com, params, None))
+                 if c is not None]
+        if terms:
+            v = _add(v, _cross(w, terms[0] if len(terms) == 1 else _add(*terms)))
+        out[body.name] = (v, w)
+    return out
 
 
 def _masses_inertias(params: Params):
-    """Mass and the symmetric part of the local inertia of each body.
+    """Mass and the symmetric part of the local inertia of each body, by body name.
 
     Only the symmetric part: so that derivatives with respect to an inertia are
     symmetric (the symmetric part of the reference's, which is all a symmetric inertia
@@ -552,9 +594,7 @@ def _masses_inertias(params: Params):
     def sym(I):
         return 0.5 * (I + jnp.swapaxes(I, -1, -2))
 
-    return {"Q": (params.m_Q, sym(params.I_Q)), "BA": (params.m_BA, sym(params.I_BA)),
-            "RA": (params.m_RA, sym(params.I_RA)), "SA": (params.m_SA, sym(params.I_SA)),
-            "Lu": (params.m_u, sym(params.I_Lu)), "Ld": (params.m_d, sym(params.I_Ld))}
+    return {b.name: (getattr(params, b.mass), sym(getattr(params, b.inertia))) for b in robot.BODIES}
 
 
 def _imul(I, w):
@@ -565,9 +605,6 @@ def _imul(I, w):
 def _total(x, per_leg):
     """Sum over the leg axis (second to last; the batch is last) of a per-leg body."""
     return jnp.sum(x, axis=-2) if per_leg else x
-
-
-_PER_LEG = {"Q": False, "BA": False, "RA": True, "SA": True, "Lu": True, "Ld": True}
 
 
 # ------------------------------------------------------------- the dynamics

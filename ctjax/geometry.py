@@ -1,17 +1,11 @@
-"""Geometry of the CT-3RPRS: coordinates, frames of the 14 bodies, joint points.
+"""Geometry of the CT-3RPRS: frames of the 14 bodies, joint points, loop constraints.
 
-Conventions (``shared/MODEL.md``): world frame O at the base centre, **y up**; Euler
-angles ``R = Rz(phi) @ Ry(theta) @ Rx(psi)`` (the paper's Eq. 2); leg ``i`` is leg 1
-rotated by ``Ry(gamma_i)``, ``gamma = (0, 2π/3, -2π/3)``.  Lengths in m, angles in rad.
-
-The generalized coordinates ``q`` (24,) are, in the paper's Eq. 10/11 order::
-
-    q = [xQ, yQ, zQ, psiQ, thetaQ, phiQ,   # 0:6   platform Q
-         xP, yP, zP, psiP, thetaP, phiP,   # 6:12  middle plane P
-         au1, au2, au3, ad1, ad2, ad3,     # 12:18 link angles (passive)
-         beta1, beta2, beta3, b1, b2, b3]  # 18:24 actuators
-
-``Xp = q[:18]`` (passive), ``Xa = q[18:]`` (active).
+The readable reference: every frame is a product of 4×4 transforms, as the paper writes
+it.  The robot itself (coordinates, leg angles, frames, bodies, closures, home pose) is
+described once in :mod:`ctjax.robot`; conventions: ``docs/conventions.md`` (world frame O
+at the base centre, **y up**; ``R = Rz(phi) @ Ry(theta) @ Rx(psi)``, Eq. 2; leg ``i`` is leg
+1 rotated by ``Ry(gamma_i)``).  Lengths in m, angles in rad; ``q`` (24,) in the order of
+:data:`ctjax.robot.COORD_NAMES`.
 """
 
 from __future__ import annotations
@@ -23,7 +17,21 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from ctjax import robot
+from ctjax._api import public
 from ctjax.params import Params
+from ctjax.robot import (
+    ACTIVE_NAMES,
+    BODY_NAMES,
+    COORD_NAMES,
+    IDX_LOWER,
+    IDX_UPPER,
+    LEG_ANGLES,
+    N_ACTIVE,
+    N_PASSIVE,
+    N_Q,
+    PASSIVE_NAMES,
+)
 
 __all__ = [
     "COORD_NAMES", "PASSIVE_NAMES", "ACTIVE_NAMES", "BODY_NAMES", "LEG_ANGLES",
@@ -34,29 +42,7 @@ __all__ = [
     "constraint_upper", "home_configuration",
 ]
 
-COORD_NAMES: tuple[str, ...] = (
-    "xQ", "yQ", "zQ", "psiQ", "thetaQ", "phiQ",
-    "xP", "yP", "zP", "psiP", "thetaP", "phiP",
-    "au1", "au2", "au3", "ad1", "ad2", "ad3",
-    "beta1", "beta2", "beta3", "b1", "b2", "b3",
-)
-PASSIVE_NAMES = COORD_NAMES[:18]
-ACTIVE_NAMES = COORD_NAMES[18:]
-N_Q, N_PASSIVE, N_ACTIVE = 24, 18, 6
-
-# The 14 bodies, in the order of every per-body array in ctjax.
-BODY_NAMES: tuple[str, ...] = (
-    "Q", "BA", "RA1", "RA2", "RA3", "SA1", "SA2", "SA3",
-    "Lu1", "Lu2", "Lu3", "Ld1", "Ld2", "Ld3",
-)
-LEG_ANGLES = (0.0, 2.0 * math.pi / 3.0, -2.0 * math.pi / 3.0)
 _GAMMA = np.array(LEG_ANGLES)
-
-# Passive unknowns of the two halves (MODEL.md "Structure worth using"): the lower
-# half (P pose + ad) is fixed by the base constraints f[0:9], the upper half (Q pose
-# + au) then by the platform constraints f[9:18].
-IDX_LOWER = np.array([6, 7, 8, 9, 10, 11, 15, 16, 17])
-IDX_UPPER = np.array([0, 1, 2, 3, 4, 5, 12, 13, 14])
 
 
 # ------------------------------------------------------------------ rotations
@@ -138,7 +124,14 @@ def _pose_matrix(pose: jax.Array) -> jax.Array:
 
 
 # ------------------------------------------------------------------ leg frames
-_UPPER, _LOWER = -math.pi / 2, math.pi / 2  # DH theta offsets of the two hinges (Eq. 4)
+_UPPER, _LOWER = robot.HINGE_THETA["Lu"], robot.HINGE_THETA["Ld"]  # DH theta offsets (Eq. 4)
+_ANGLE = {"Lu": "au", "Ld": "ad"}  # the link-angle coordinates of each link frame
+
+
+def _vec(spec, params: Params) -> jax.Array:
+    """A :data:`ctjax.robot.Vec` as a (3,) array."""
+    zero = jnp.zeros_like(params.h_s)
+    return jnp.stack(robot.vector(spec, params, zero))
 
 
 def _hinge_frame(params: Params, H_P, gamma, beta, b, offset):
@@ -152,27 +145,41 @@ def _link_frame(params: Params, H_P, gamma, beta, b, angle, offset):
 
 
 def _leg_frames(params: Params, H_P, gamma, beta, b, au, ad):
-    """Frames of one leg in the world: RA, SA, Lu, Ld (each 4×4)."""
+    """The per-leg frames of :data:`ctjax.robot.FRAMES` of one leg in the world (4×4 each)."""
     H_leg = H_P @ _rot4(rot_y(gamma))
     z = jnp.zeros_like(b)
-    H_RA = H_leg @ _trans4(jnp.stack([z, z, params.r_p])) @ _rot4(rot_z(beta))
-    H_SA = H_leg @ _trans4(jnp.stack([z, z, b])) @ _rot4(rot_z(beta))
-    H_Lu = _link_frame(params, H_P, gamma, beta, b, au, _UPPER)
-    H_Ld = _link_frame(params, H_P, gamma, beta, b, ad, _LOWER)
-    return H_RA, H_SA, H_Lu, H_Ld
+    return {
+        "RA": H_leg @ _trans4(jnp.stack([z, z, params.r_p])) @ _rot4(rot_z(beta)),
+        "SA": H_leg @ _trans4(jnp.stack([z, z, b])) @ _rot4(rot_z(beta)),
+        "Lu": _link_frame(params, H_P, gamma, beta, b, au, _UPPER),
+        "Ld": _link_frame(params, H_P, gamma, beta, b, ad, _LOWER),
+    }
+
+
+def _frames(params: Params, c: Coordinates) -> dict[str, jax.Array]:
+    """Every frame of :data:`ctjax.robot.FRAMES` at ``c``: (1, 4, 4) or (3 legs, 4, 4)."""
+    H_P = _pose_matrix(c.pose_P)
+    legs = jax.vmap(lambda gm, be, bb, u, d: _leg_frames(params, H_P, gm, be, bb, u, d))(
+        jnp.asarray(_GAMMA), c.beta, c.b, c.au, c.ad)
+    return {"Q": _pose_matrix(c.pose_Q)[None], "P": H_P[None], **legs}
+
+
+def _points(params: Params, name: str, H_Q) -> jax.Array:
+    """Spherical-joint points of :data:`ctjax.robot.POINTS` (Eq. 1, 3), (3 legs, 3), world:
+    ``Ry(gamma_i) p`` in the frame they are fixed in (the world, or ``H_Q``)."""
+    frame, spec = robot.POINTS[name]
+    local = jnp.einsum("lij,j->li", _leg_rotation_stack(), _vec(spec, params))
+    return local if frame == "world" else local @ H_Q[:3, :3].T + H_Q[:3, 3]
 
 
 def _base_points(params: Params) -> jax.Array:
     """``A_i = Ry(gamma_i) [0, h_s, r_o]`` (Eq. 1), (3 legs, 3)."""
-    zero = jnp.zeros_like(params.h_s)
-    return jnp.einsum("lij,j->li", _leg_rotation_stack(), jnp.stack([zero, params.h_s, params.r_o]))
+    return _points(params, "A", None)
 
 
 def _platform_points(params: Params, H_Q) -> jax.Array:
     """``C_i = R_Q Ry(gamma_i) [0, -h_s, r_Q] + Q`` (Eq. 3), (3 legs, 3)."""
-    zero = jnp.zeros_like(params.h_s)
-    local = jnp.einsum("lij,j->li", _leg_rotation_stack(), jnp.stack([zero, -params.h_s, params.r_Q]))
-    return local @ H_Q[:3, :3].T + H_Q[:3, 3]
+    return _points(params, "C", H_Q)
 
 
 def _leg_rotation_stack() -> jax.Array:
@@ -197,44 +204,33 @@ class BodyPoses(NamedTuple):
     com: jax.Array
 
 
-def body_poses(params: Params, q: jax.Array) -> BodyPoses:
-    """Rotation and COM of every body at configuration ``q`` (24,) (MODEL.md body table)."""
-    c = split_q(q)
-    H_Q = _pose_matrix(c.pose_Q)
-    H_P = _pose_matrix(c.pose_P)
-    gam = jnp.asarray(_GAMMA)
-    H_RA, H_SA, H_Lu, H_Ld = jax.vmap(
-        lambda gm, be, bb, u, d: _leg_frames(params, H_P, gm, be, bb, u, d)
-    )(gam, c.beta, c.b, c.au, c.ad)
-    H = jnp.concatenate([H_Q[None], H_P[None], H_RA, H_SA, H_Lu, H_Ld], axis=0)
-    zero = jnp.zeros_like(params.d_CQ)
-    com_local = jnp.stack(
-        [jnp.stack([zero, -params.d_CQ, zero]), jnp.zeros(3)]
-        + [jnp.stack([zero, zero, params.d_CRA])] * 3
-        + [jnp.zeros(3)] * 3
-        + [jnp.stack([zero, params.d_CLu, zero])] * 3
-        + [jnp.stack([zero, params.d_CLd, zero])] * 3
-    )
-    R = H[:, :3, :3]
-    com = jnp.einsum("bij,bj->bi", R, com_local) + H[:, :3, 3]
+def _body_poses(params: Params, q: jax.Array) -> BodyPoses:
+    H = _frames(params, split_q(q))
+    Hb = jnp.concatenate([H[body.frame] for body in robot.BODIES], axis=0)
+    com_local = jnp.stack([_vec(body.com, params) for body in robot.BODIES
+                           for _ in robot.body_index(body)])
+    R = Hb[:, :3, :3]
+    com = jnp.einsum("bij,bj->bi", R, com_local) + Hb[:, :3, 3]
     return BodyPoses(R, com)
+
+
+@public(shapes={"q": (24,)})
+def body_poses(params: Params, q: jax.Array) -> BodyPoses:
+    """Rotation and COM of every body at configuration ``q`` (24,) (the body table,
+    :data:`ctjax.robot.BODIES`)."""
+    return _body_poses(params, q)
 
 
 def body_masses(params: Params) -> jax.Array:
     """Masses of the 14 bodies (14,), kg."""
-    three = jnp.ones(3)
-    return jnp.concatenate([
-        jnp.stack([params.m_Q, params.m_BA]),
-        params.m_RA * three, params.m_SA * three, params.m_u * three, params.m_d * three,
-    ])
+    return jnp.concatenate([getattr(params, body.mass) * jnp.ones(len(robot.body_index(body)))
+                            for body in robot.BODIES])
 
 
 def body_inertias(params: Params) -> jax.Array:
     """Local inertias about the COM, in body axes, of the 14 bodies (14, 3, 3), kg m²."""
-    return jnp.stack(
-        [params.I_Q, params.I_BA]
-        + [params.I_RA] * 3 + [params.I_SA] * 3 + [params.I_Lu] * 3 + [params.I_Ld] * 3
-    )
+    return jnp.stack([getattr(params, body.inertia) for body in robot.BODIES
+                      for _ in robot.body_index(body)])
 
 
 # ---------------------------------------------------------------- joint points
@@ -251,56 +247,57 @@ class JointPoints(NamedTuple):
     revolute: jax.Array  # revolute actuator origins (RA frames)
 
 
+@public(shapes={"q": (24,)})
 def joint_points(params: Params, q: jax.Array) -> JointPoints:
     """Positions of every joint at ``q`` (24,) (Eq. 1, 3, 6, 8)."""
     c = split_q(q)
-    H_P = _pose_matrix(c.pose_P)
-    H_RA, H_SA, H_Lu, H_Ld = jax.vmap(
-        lambda gm, be, bb, u, d: _leg_frames(params, H_P, gm, be, bb, u, d)
-    )(jnp.asarray(_GAMMA), c.beta, c.b, c.au, c.ad)
-    tip_u = H_Lu[:, :3, 3] + params.l_u * H_Lu[:, :3, 1]  # Eq. 6: l [-sin a, cos a, 0]
-    tip_d = H_Ld[:, :3, 3] + params.l_d * H_Ld[:, :3, 1]
+    H = _frames(params, c)
+    tip = {cl.link: H[cl.link][:, :3, 3] + getattr(params, cl.length) * H[cl.link][:, :3, 1]
+           for cl in robot.CLOSURES}  # Eq. 6: l [-sin a, cos a, 0]
     return JointPoints(
-        _base_points(params), _platform_points(params, _pose_matrix(c.pose_Q)),
-        H_Lu[:, :3, 3], H_Ld[:, :3, 3], tip_u, tip_d, H_SA[:, :3, 3], H_RA[:, :3, 3])
+        _base_points(params), _platform_points(params, H["Q"][0]),
+        H["Lu"][:, :3, 3], H["Ld"][:, :3, 3], tip["Lu"], tip["Ld"], H["SA"][:, :3, 3],
+        H["RA"][:, :3, 3])
+
+
+def _closure(params: Params, c: Coordinates, closure: robot.Closure) -> jax.Array:
+    """``tip(link_i) − point_i`` (9,), m, of one row of :data:`ctjax.robot.CLOSURES`."""
+    angles = getattr(c, _ANGLE[closure.link])
+    tips = _tips(params, _pose_matrix(c.pose_P), c.beta, c.b, angles, robot.HINGE_THETA[closure.link],
+                 getattr(params, closure.length))
+    H_Q = _pose_matrix(c.pose_Q) if robot.POINTS[closure.point][0] == "Q" else None
+    return (tips - _points(params, closure.point, H_Q)).reshape(9)
 
 
 def constraint_lower(params: Params, q: jax.Array) -> jax.Array:
     """Base loop constraints ``tip(Ld_i) − A_i`` (9,), m; depend on P pose, ad, Xa only."""
-    c = split_q(q)
-    tips = _tips(params, _pose_matrix(c.pose_P), c.beta, c.b, c.ad, _LOWER, params.l_d)
-    return (tips - _base_points(params)).reshape(9)
+    return _closure(params, split_q(q), robot.CLOSURES[0])
 
 
 def constraint_upper(params: Params, q: jax.Array) -> jax.Array:
     """Platform loop constraints ``tip(Lu_i) − C_i`` (9,), m."""
+    return _closure(params, split_q(q), robot.CLOSURES[1])
+
+
+def _constraint_residual(params: Params, q: jax.Array) -> jax.Array:
     c = split_q(q)
-    tips = _tips(params, _pose_matrix(c.pose_P), c.beta, c.b, c.au, _UPPER, params.l_u)
-    return (tips - _platform_points(params, _pose_matrix(c.pose_Q))).reshape(9)
+    return jnp.concatenate([_closure(params, c, cl) for cl in robot.CLOSURES])
 
 
+@public(shapes={"q": (24,)})
 def constraint_residual(params: Params, q: jax.Array) -> jax.Array:
-    """The 18 loop-closure constraints ``f(q)`` of Eq. 9, m, in MODEL.md order.
+    """The 18 loop-closure constraints ``f(q)`` of Eq. 9, m, in the order of
+    :data:`ctjax.robot.CLOSURES`.
 
     ``f = [tip(Ld_1) − A_1, tip(Ld_2) − A_2, tip(Ld_3) − A_3,
            tip(Lu_1) − C_1, tip(Lu_2) − C_2, tip(Lu_3) − C_3]``.
     """
-    return jnp.concatenate([constraint_lower(params, q), constraint_upper(params, q)])
+    return _constraint_residual(params, q)
 
 
-def home_configuration(
-    params: Params, b: float | jax.Array = 0.35, *, check: bool = True
-) -> jax.Array:
-    """The MODEL.md home pose ``q`` (24,): beta = 0, all ``b_i = b`` (m), P and Q level.
-
-    ``cos(au) = (b − r_Q)/l_u``, ``cos(ad) = (b − r_o)/l_d``, links inwards, upper links
-    up and lower links down.  With ``check`` (the default, needs a concrete ``b``) a
-    ``b`` that cannot assemble raises ``ValueError``; without it (jit-safe) the cosines
-    are clipped, and a Newton solve started there reports non-convergence.
-    """
+def _home_configuration(params: Params, b, check: bool = False) -> jax.Array:
     b = jnp.asarray(b, dtype=jnp.float64)
-    cu = (b - params.r_Q) / params.l_u
-    cd = (b - params.r_o) / params.l_d
+    cu, cd = robot.home_cosines(params, b)
     if check and not (abs(float(cu)) <= 1 and abs(float(cd)) <= 1):
         raise ValueError(
             f"home pose with b = {float(b)} m does not assemble: needs |b - r_Q| <= l_u "
@@ -308,10 +305,23 @@ def home_configuration(
         )
     au = jnp.arccos(jnp.clip(cu, -1.0, 1.0))
     ad = jnp.arccos(jnp.clip(cd, -1.0, 1.0))
-    yP = params.h_s + params.h_r + params.l_d * jnp.sin(ad)
-    yQ = yP + params.h_r + params.l_u * jnp.sin(au) + params.h_s
+    yP, yQ = robot.home_heights(params, au, ad, sin=jnp.sin)
     z = jnp.zeros(())
     return jnp.concatenate([
         jnp.stack([z, yQ, z, z, z, z]), jnp.stack([z, yP, z, z, z, z]),
         jnp.full(3, au), jnp.full(3, ad), jnp.zeros(3), jnp.full(3, b),
     ])
+
+
+@public(shapes={"b": ()}, jit=False)
+def home_configuration(
+    params: Params, b: float | jax.Array = robot.HOME_B, *, check: bool = True
+) -> jax.Array:
+    """The home pose ``q`` (24,) (:mod:`ctjax.robot`): beta = 0, all ``b_i = b`` (m), P and Q level.
+
+    ``cos(au) = (b − r_Q)/l_u``, ``cos(ad) = (b − r_o)/l_d``, links inwards, upper links
+    up and lower links down.  With ``check`` (the default, needs a concrete ``b``) a
+    ``b`` that cannot assemble raises ``ValueError``; without it (jit-safe) the cosines
+    are clipped, and a Newton solve started there reports non-convergence.
+    """
+    return _home_configuration(params, b, check)

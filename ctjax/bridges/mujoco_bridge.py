@@ -28,9 +28,11 @@ from xml.sax.saxutils import quoteattr
 
 import numpy as np
 
+from ctjax import robot
 from ctjax.bridges import rotation
-from ctjax.geometry import ACTIVE_NAMES, COORD_NAMES, LEG_ANGLES, home_configuration
+from ctjax.geometry import home_configuration
 from ctjax.params import Params
+from ctjax.robot import ACTIVE_NAMES, COORD_NAMES, LEG_ANGLES
 
 __all__ = [
     "MIN_MOMENT", "adjust_inertia", "adjusted_params", "build_mjcf", "load_model",
@@ -40,7 +42,7 @@ __all__ = [
 
 _MAX_OMEGA_DT = 0.6  # measured: omega dt = 0.5 is stable, 0.8 diverges (RK4, held efforts)
 MIN_MOMENT = 1e-9  # kg m²: zero principal moments are raised to this (MuJoCo needs > 0)
-_INERTIA_NAMES = ("I_Q", "I_BA", "I_RA", "I_SA", "I_Lu", "I_Ld")
+_INERTIA_NAMES = tuple(dict.fromkeys(b.inertia for b in robot.BODIES))
 
 
 # ------------------------------------------------------------------ inertias
@@ -122,7 +124,7 @@ def build_mjcf(
     p = {k: np.asarray(v, float) for k, v in params.to_dict().items()}
     if solref is None:
         solref = (2.0 * timestep, 1.0)
-    h_r, h_s = float(p["h_r"]), float(p["h_s"])
+    h_r = float(p["h_r"])
 
     def free_joints(suffix: str) -> str:
         # Slides first, then hinges z, y, x: MuJoCo applies a body's joints in order.
@@ -153,25 +155,25 @@ def build_mjcf(
         'zaxis="0 1 0" rgba="0.3 0.3 0.3 1"/>',
     ]
     for i, gamma in enumerate(LEG_ANGLES, start=1):
-        A = rotation("y", gamma) @ np.array([0.0, h_s, p["r_o"]])
+        A = rotation("y", gamma) @ _point(p, "A")
         lines.append(f'    <site name="A{i}" pos="{_v(A)}"/>')
     # Platform Q.
     lines += [
-        '    <body name="Q">',
+        f'    <body name="{_body_name("Q")}">',
         '      ' + free_joints("Q"),
-        '      ' + _inertial_line(p["m_Q"], [0.0, -p["d_CQ"], 0.0], p["I_Q"], min_moment),
+        '      ' + _inertials(p, "Q", None, min_moment),
         f'      <geom type="cylinder" size="{_v(p["r_Q"])} 0.005" zaxis="0 1 0" '
         'rgba="0.2 0.5 0.8 0.8"/>',
     ]
     for i, gamma in enumerate(LEG_ANGLES, start=1):
-        C = rotation("y", gamma) @ np.array([0.0, -h_s, p["r_Q"]])
+        C = rotation("y", gamma) @ _point(p, "C")
         lines.append(f'      <site name="C{i}" pos="{_v(C)}"/>')
     lines.append('    </body>')
     # Middle plane P with plate BA and the three legs.
     lines += [
-        '    <body name="BA">',
+        f'    <body name="{_body_name("P")}">',
         '      ' + free_joints("P"),
-        '      ' + _inertial_line(p["m_BA"], [0.0, 0.0, 0.0], p["I_BA"], min_moment),
+        '      ' + _inertials(p, "P", None, min_moment),
         f'      <geom type="cylinder" size="{_v(p["r_p"])} 0.005" zaxis="0 1 0"/>',
     ]
     for i, gamma in enumerate(LEG_ANGLES, start=1):
@@ -182,24 +184,25 @@ def build_mjcf(
         pos_u, quat_u = _v(Ru @ [-h_r, 0, 0]), _v(_quat(Ru @ Rx))
         pos_d, quat_d = _v(Rd @ [-h_r, 0, 0]), _v(_quat(Rd @ Rx))
         lines += [
-            f'      <body name="RA{i}" pos="{_v(Ry @ [0, 0, p["r_p"]])}" quat="{_v(_quat(Ry))}">',
+            f'      <body name="{_body_name("RA", i)}" pos="{_v(Ry @ [0, 0, p["r_p"]])}" '
+            f'quat="{_v(_quat(Ry))}">',
             f'        <joint name="beta{i}" type="hinge" axis="0 0 1"/>',
-            '        ' + _inertial_line(p["m_RA"], [0.0, 0.0, p["d_CRA"]], p["I_RA"], min_moment),
+            '        ' + _inertials(p, "RA", i, mm),
             '        <geom type="cylinder" size="0.012 0.01" rgba="0.8 0.6 0.2 1"/>',
-            f'        <body name="SA{i}" pos="0 0 {_v(-p["r_p"])}">',
+            f'        <body name="{_body_name("SA", i)}" pos="0 0 {_v(-p["r_p"])}">',
             f'          <joint name="b{i}" type="slide" axis="0 0 1"/>',
-            '          ' + _inertial_line(p["m_SA"], [0.0, 0.0, 0.0], p["I_SA"], min_moment),
+            '          ' + _inertials(p, "SA", i, mm),
             f'          <geom type="box" size="0.015 {_v(h_r)} 0.015" rgba="0.8 0.6 0.2 1"/>',
             # Upper hinge Rz(-π/2) Tx(-h_r) Rx(-π/2), lower Rz(+π/2) Tx(-h_r) Rx(-π/2) (Eq. 4).
-            f'          <body name="Lu{i}" pos="{pos_u}" quat="{quat_u}">',
+            f'          <body name="{_body_name("Lu", i)}" pos="{pos_u}" quat="{quat_u}">',
             f'            <joint name="au{i}" type="hinge" axis="0 0 1"/>',
-            '            ' + _inertial_line(p["m_u"], [0.0, p["d_CLu"], 0.0], p["I_Lu"], mm),
+            '            ' + _inertials(p, "Lu", i, mm),
             f'            <geom type="capsule" fromto="0 0 0 0 {_v(p["l_u"])} 0" size="0.008"/>',
             f'            <site name="tip_u{i}" pos="0 {_v(p["l_u"])} 0"/>',
             '          </body>',
-            f'          <body name="Ld{i}" pos="{pos_d}" quat="{quat_d}">',
+            f'          <body name="{_body_name("Ld", i)}" pos="{pos_d}" quat="{quat_d}">',
             f'            <joint name="ad{i}" type="hinge" axis="0 0 1"/>',
-            '            ' + _inertial_line(p["m_d"], [0.0, p["d_CLd"], 0.0], p["I_Ld"], mm),
+            '            ' + _inertials(p, "Ld", i, mm),
             f'            <geom type="capsule" fromto="0 0 0 0 {_v(p["l_d"])} 0" size="0.008"/>',
             f'            <site name="tip_d{i}" pos="0 {_v(p["l_d"])} 0"/>',
             '          </body>',
@@ -208,8 +211,7 @@ def build_mjcf(
         ]
     lines += ['    </body>', '  </worldbody>', '  <equality>']
     sr, si = _v(solref), _v(solimp)
-    for k in ("d1", "d2", "d3", "u1", "u2", "u3"):  # MODEL.md's Eq. 9 order
-        other = ("A" if k[0] == "d" else "C") + k[1]
+    for k, other in _CLOSURE_SITES:  # the order of ctjax.robot.CLOSURES (Eq. 9)
         lines.append(f'    <connect name="closure_{k}" site1="tip_{k}" site2="{other}" '
                      f'solref="{sr}" solimp="{si}"/>')
     lines += ['  </equality>', '  <actuator>']
@@ -220,6 +222,38 @@ def build_mjcf(
     lines.append(f'    <key name="home" qpos="{_v(q_home[_mj_perm()])}"/>')
     lines += ['  </keyframe>', '</mujoco>', '']
     return "\n".join(lines)
+
+
+# (closure key, point site) of the six closures, order of ctjax.robot.CLOSURES: ("d1", "A1"), …
+_CLOSURE_SITES = [(("d" if cl.link == "Ld" else "u") + str(i), f"{cl.point}{i}")
+                  for cl in robot.CLOSURES for i in range(1, len(LEG_ANGLES) + 1)]
+
+
+def _point(p, name: str) -> np.ndarray:
+    """A spherical-joint point of :data:`ctjax.robot.POINTS` in its frame before ``Ry(gamma_i)``."""
+    return np.array(robot.vector(robot.POINTS[name][1], p), dtype=float)
+
+
+def _frame_bodies(frame: str) -> list:
+    """The bodies of :data:`ctjax.robot.BODIES` riding on ``frame``."""
+    return [b for b in robot.BODIES if b.frame == frame]
+
+
+def _body_name(frame: str, leg: int | None = None) -> str:
+    """The MJCF body of a frame: named after the first body of the table riding on it."""
+    name = _frame_bodies(frame)[0].name
+    return name if leg is None else f"{name}{leg}"
+
+
+def _inertials(p, frame: str, leg: int | None, min_moment: float) -> str:
+    """The ``<inertial>`` of the frame's MJCF body (its first table body); any further body
+    on the same frame becomes a jointless (welded) child body with its own inertial."""
+    lines = []
+    for k, b in enumerate(_frame_bodies(frame)):
+        line = _inertial_line(p[b.mass], list(robot.vector(b.com, p)), p[b.inertia], min_moment)
+        name = b.name if leg is None else f"{b.name}{leg}"
+        lines.append(line if k == 0 else f'<body name="{name}">{line}</body>')
+    return "".join(lines)
 
 
 def _inertial_line(mass, com, I, min_moment: float) -> str:
@@ -266,8 +300,7 @@ def closure_residual(model, data) -> np.ndarray:
     """``tip − point`` of the six closures (18,), m, world, MODEL.md order; needs the
     site positions of ``data`` to be current (``mj_kinematics`` or a step)."""
     out = []
-    for k in ("d1", "d2", "d3", "u1", "u2", "u3"):
-        other = ("A" if k[0] == "d" else "C") + k[1]
+    for k, other in _CLOSURE_SITES:
         out.append(data.site(f"tip_{k}").xpos - data.site(other).xpos)
     return np.concatenate(out)
 
@@ -373,8 +406,8 @@ def track_path(
     err = np.zeros((n_rec, 6))
     clo = np.zeros(n_rec)
     qpos, qvel, ctrl = d.qpos, d.qvel, d.ctrl
-    tip_ids = [m.site(f"tip_{k}").id for k in ("d1", "d2", "d3", "u1", "u2", "u3")]
-    pt_ids = [m.site(n).id for n in ("A1", "A2", "A3", "C1", "C2", "C3")]
+    tip_ids = [m.site(f"tip_{k}").id for k, _ in _CLOSURE_SITES]
+    pt_ids = [m.site(n).id for _, n in _CLOSURE_SITES]
     bad = [int(w) for w in (mujoco.mjtWarning.mjWARN_BADQPOS, mujoco.mjtWarning.mjWARN_BADQVEL,
                             mujoco.mjtWarning.mjWARN_BADQACC, mujoco.mjtWarning.mjWARN_BADCTRL)]
     for k in range(n_steps):

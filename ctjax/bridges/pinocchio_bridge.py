@@ -4,7 +4,7 @@ Built from a ctjax :class:`~ctjax.params.Params` with no use of ctjax's own dyna
 so that Pinocchio's algorithms (RNEA, CRBA, ``constraintDynamics``) give an
 independent check of ctjax's Euler–Lagrange and virtual-work models.
 
-The tree (frames of ``shared/MODEL.md``; y up, gravity ``[0, -g, 0]``):
+The tree (the robot of :mod:`ctjax.robot`, frames of ``docs/conventions.md``; y up, gravity ``[0, -g, 0]``):
 
 * platform Q and middle plane P are each a chain of prismatic x, y, z then revolute
   z (phi), y (theta), x (psi) joints off the world, so ``R = Rz(phi) Ry(theta) Rx(psi)``
@@ -34,9 +34,10 @@ from typing import NamedTuple
 import numpy as np
 import pinocchio as pin
 
+from ctjax import robot
 from ctjax.bridges import rotation
-from ctjax.geometry import BODY_NAMES, COORD_NAMES, LEG_ANGLES
 from ctjax.params import Params
+from ctjax.robot import BODY_NAMES, COORD_NAMES, LEG_ANGLES
 
 __all__ = [
     "PinocchioRobot", "build_model", "to_pinocchio_q", "from_pinocchio_q",
@@ -123,35 +124,42 @@ def build_model(params: Params) -> PinocchioRobot:
         body_frames[name] = model.addFrame(
             pin.Frame(name, joint, placement, pin.FrameType.BODY))
 
+    # The joints: one per coordinate, named after it; each frame of ctjax.robot.FRAMES is
+    # the frame of one joint (per leg: a list of three).
     jQ = _add_free_chain(model, "Q")
-    body(jQ, "Q", p["m_Q"], [0.0, -p["d_CQ"], 0.0], p["I_Q"])
     jP = _add_free_chain(model, "P")
-    body(jP, "BA", p["m_BA"], np.zeros(3), p["I_BA"])
-
-    tips, points = {}, {}
+    joints = {"Q": [jQ], "P": [jP], "RA": [], "SA": [], "Lu": [], "Ld": []}
     for i, gamma in enumerate(LEG_ANGLES, start=1):
         Ry = rotation("y", gamma)
         jRA = model.addJoint(jP, pin.JointModelRZ(), _se3(Ry, Ry @ [0, 0, p["r_p"]]), f"beta{i}")
-        body(jRA, f"RA{i}", p["m_RA"], [0.0, 0.0, p["d_CRA"]], p["I_RA"])
         jSA = model.addJoint(jRA, pin.JointModelPZ(), _se3(p=[0, 0, -p["r_p"]]), f"b{i}")
-        body(jSA, f"SA{i}", p["m_SA"], np.zeros(3), p["I_SA"])
-        jLu = model.addJoint(jSA, pin.JointModelRZ(), hinge_placement(-1.0, _f(p["h_r"])), f"au{i}")
-        body(jLu, f"Lu{i}", p["m_u"], [0.0, p["d_CLu"], 0.0], p["I_Lu"])
-        jLd = model.addJoint(jSA, pin.JointModelRZ(), hinge_placement(+1.0, _f(p["h_r"])), f"ad{i}")
-        body(jLd, f"Ld{i}", p["m_d"], [0.0, p["d_CLd"], 0.0], p["I_Ld"])
-        # Link tips (Eq. 6) and the spherical-joint points they must meet (Eq. 1, 3).
-        tips[f"d{i}"] = (jLd, _se3(p=[0, _f(p["l_d"]), 0]))
-        tips[f"u{i}"] = (jLu, _se3(p=[0, _f(p["l_u"]), 0]))
-        points[f"d{i}"] = (0, _se3(p=Ry @ [0, p["h_s"], p["r_o"]]))
-        points[f"u{i}"] = (jQ, _se3(p=Ry @ [0, -p["h_s"], p["r_Q"]]))
+        joints["RA"].append(jRA)
+        joints["SA"].append(jSA)
+        for link, sign, angle in (("Lu", -1.0, "au"), ("Ld", +1.0, "ad")):
+            joints[link].append(model.addJoint(jSA, pin.JointModelRZ(),
+                                               hinge_placement(sign, _f(p["h_r"])), f"{angle}{i}"))
+    # The bodies of ctjax.robot.BODIES on their frames' joints.
+    for b in robot.BODIES:
+        com = np.array(robot.vector(b.com, p), dtype=float)
+        for i, j in enumerate(joints[b.frame], start=1):
+            body(j, f"{b.name}{i}" if b.per_leg else b.name, p[b.mass], com, p[b.inertia])
+    # Link tips (Eq. 6) and the spherical-joint points they must meet (Eq. 1, 3).
+    tips, points, point_names = {}, {}, {}
+    for cl in robot.CLOSURES:
+        key = "d" if cl.link == "Ld" else "u"
+        frame, spec = robot.POINTS[cl.point]
+        for i, gamma in enumerate(LEG_ANGLES, start=1):
+            tips[f"{key}{i}"] = (joints[cl.link][i - 1], _se3(p=[0, _f(p[cl.length]), 0]))
+            local = rotation("y", gamma) @ np.array(robot.vector(spec, p), dtype=float)
+            points[f"{key}{i}"] = (0 if frame == "world" else joints[frame][0], _se3(p=local))
+            point_names[f"{key}{i}"] = f"{cl.point}{i}"
 
-    order = ["d1", "d2", "d3", "u1", "u2", "u3"]  # MODEL.md's Eq. 9 order
     tip_frames, point_frames = [], []
     cmodels = pin.StdVec_RigidConstraintModel()
-    for k in order:
+    for k in tips:  # the order of ctjax.robot.CLOSURES (Eq. 9)
         (j1, M1), (j2, M2) = tips[k], points[k]
         tip_frames.append(model.addFrame(pin.Frame(f"tip_{k}", j1, M1, pin.FrameType.OP_FRAME)))
-        name = ("A" if k[0] == "d" else "C") + k[1]
+        name = point_names[k]
         point_frames.append(model.addFrame(pin.Frame(name, j2, M2, pin.FrameType.OP_FRAME)))
         cm = pin.RigidConstraintModel(pin.ContactType.CONTACT_3D, model, j1, M1, j2, M2,
                                       pin.ReferenceFrame.LOCAL_WORLD_ALIGNED)
