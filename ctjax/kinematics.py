@@ -16,15 +16,12 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ctjax.geometry import (
-    IDX_LOWER,
-    IDX_UPPER,
-    constraint_lower,
-    constraint_residual,
-    constraint_upper,
-    home_configuration,
-)
+from ctjax import newton
+from ctjax.geometry import _constraint_residual, constraint_lower, constraint_upper
+from ctjax.geometry import _home_configuration as home_configuration
+from ctjax.newton import ACCEPT_TOL, MAX_ITER, NEWTON_TOL
 from ctjax.params import Params
+from ctjax.robot import IDX_LOWER, IDX_UPPER
 
 __all__ = [
     "KinematicsError", "KinematicsSolution",
@@ -34,10 +31,7 @@ __all__ = [
     "NEWTON_TOL", "ACCEPT_TOL",
 ]
 
-NEWTON_TOL = 1e-13   # m: stop iterating (round-off level for lengths of order 0.3 m)
-ACCEPT_TOL = 1e-9    # m: a solve whose residual stays above this has not converged
-_MAX_ITER = 25
-_IDX_IK = np.arange(6, 24)  # unknowns of inverse kinematics: P pose, au, ad, Xa
+_MAX_ITER = MAX_ITER
 
 
 class KinematicsError(RuntimeError):
@@ -84,7 +78,7 @@ class KinematicsSolution(NamedTuple):
 # ------------------------------------------------------------------ Jacobians
 def constraint_jacobian(params: Params, q: jax.Array) -> jax.Array:
     """``A = ∂f/∂q`` (18, 24) (Eq. 10), by forward-mode autodiff."""
-    return jax.jacfwd(constraint_residual, argnums=1)(params, q)
+    return jax.jacfwd(_constraint_residual, argnums=1)(params, q)
 
 
 def split_jacobian(params: Params, q: jax.Array) -> tuple[jax.Array, jax.Array]:
@@ -111,7 +105,7 @@ def null_space(params: Params, q: jax.Array) -> jax.Array:
 
 def constraint_drift(params: Params, q: jax.Array, qd: jax.Array) -> jax.Array:
     """``Ȧ q̇`` (18,): second directional derivative of ``f`` along ``q̇`` (m/s²)."""
-    f = lambda s: constraint_residual(params, q + s * qd)
+    f = lambda s: _constraint_residual(params, q + s * qd)
     first = lambda s: jax.jvp(f, (s,), (jnp.ones_like(s),))[1]
     return jax.jvp(first, (jnp.zeros(()),), (jnp.ones(()),))[1]
 
@@ -135,58 +129,31 @@ def singularity_measure(params: Params, q: jax.Array) -> jax.Array:
     return s[0] / s[-1]
 
 
-# ----------------------------------------------------------------- Newton core
-def _newton(residual, z0, max_iter):
-    """Plain Newton on ``residual(z) = 0`` with a bounded iteration count."""
-    jac = jax.jacfwd(residual)
-
-    def cond(state):
-        z, r, k = state
-        return (k < max_iter) & (jnp.max(jnp.abs(r)) > NEWTON_TOL) & jnp.all(jnp.isfinite(r))
-
-    def body(state):
-        z, r, k = state
-        z = z - jnp.linalg.solve(jac(z), r)
-        return z, residual(z), k + 1
-
-    z, r, k = jax.lax.while_loop(cond, body, (z0, residual(z0), jnp.array(0)))
-    return z, k
+# ----------------------------------------------------------- forward kinematics
+def _f_of_xp(xp, theta):
+    params, xa = theta
+    return _constraint_residual(params, jnp.concatenate([xp, xa]))
 
 
-def _fk_solve(params: Params, xa: jax.Array, guess: jax.Array):
+def _fk_solve(theta, guess):
+    """Two 9×9 Newton solves (lower half, then upper half, MODEL.md): ``Xp`` (18,)."""
+    params, xa = theta
     q0 = jnp.concatenate([guess, xa])
-
-    def lower(z):
-        return constraint_lower(params, q0.at[IDX_LOWER].set(z))
-
-    z_lo, k_lo = _newton(lower, q0[IDX_LOWER], _MAX_ITER)
+    z_lo, _ = newton.iterate(*newton.dense_step(
+        lambda z: constraint_lower(params, q0.at[IDX_LOWER].set(z))), q0[IDX_LOWER], max_iter=_MAX_ITER)
     q1 = q0.at[IDX_LOWER].set(z_lo)
-
-    def upper(z):
-        return constraint_upper(params, q1.at[IDX_UPPER].set(z))
-
-    z_up, k_up = _newton(upper, q1[IDX_UPPER], _MAX_ITER)
-    return q1.at[IDX_UPPER].set(z_up), jnp.maximum(k_lo, k_up)
+    z_up, _ = newton.iterate(*newton.dense_step(
+        lambda z: constraint_upper(params, q1.at[IDX_UPPER].set(z))), q1[IDX_UPPER], max_iter=_MAX_ITER)
+    return q1.at[IDX_UPPER].set(z_up)[:18]
 
 
-@jax.custom_jvp
+_fk_xp = newton.implicit(_fk_solve, newton.dense_tangent(_f_of_xp))
+
+
 def _fk_q(params: Params, xa: jax.Array, guess: jax.Array) -> jax.Array:
-    return _fk_solve(params, xa, guess)[0]
-
-
-@_fk_q.defjvp
-def _fk_q_jvp(primals, tangents):
-    params, xa, guess = primals
-    dparams, dxa, _ = tangents  # the guess does not move the solution
-    q = _fk_q(params, xa, guess)
-    # Implicit function theorem on f(Xp(xa, params), xa, params) = 0.
-    def f_of(p, a):
-        return constraint_residual(p, jnp.concatenate([q[:18], a]))
-
-    _, df = jax.jvp(f_of, (params, xa), (dparams, dxa))
-    Jp = jax.jacfwd(lambda xp: constraint_residual(params, jnp.concatenate([xp, xa])))(q[:18])
-    dxp = -jnp.linalg.solve(Jp, df)
-    return q, jnp.concatenate([dxp, dxa])
+    """``q`` (24,) from the actuators ``xa`` (6,), Newton from ``guess`` (18,); differentiable
+    in ``params`` and ``xa`` by the implicit function theorem."""
+    return jnp.concatenate([_fk_xp((params, xa), guess), xa])
 
 
 def forward_kinematics(
@@ -210,39 +177,27 @@ def forward_kinematics(
 
 
 def _solution(params: Params, q: jax.Array) -> KinematicsSolution:
-    res = jnp.max(jnp.abs(constraint_residual(params, q)))
-    return KinematicsSolution(q, res, jnp.isfinite(res) & (res < ACCEPT_TOL))
+    return KinematicsSolution(q, *newton.status(_constraint_residual(params, q)))
 
 
 # ------------------------------------------------------------ inverse kinematics
-def _ik_solve(params: Params, pose_Q: jax.Array, guess: jax.Array):
-    q0 = jnp.concatenate([pose_Q, guess])
-
-    def residual(z):
-        return constraint_residual(params, q0.at[_IDX_IK].set(z))
-
-    z, k = _newton(residual, q0[_IDX_IK], _MAX_ITER)
-    return q0.at[_IDX_IK].set(z), k
+def _f_of_z(z, theta):
+    params, pose_Q = theta
+    return _constraint_residual(params, jnp.concatenate([pose_Q, z]))
 
 
-@jax.custom_jvp
+def _ik_solve(theta, guess):
+    """One 18×18 Newton solve for ``q[6:]`` (P pose, au, ad, Xa) at Q's pose."""
+    z, _ = newton.iterate(*newton.dense_step(lambda z: _f_of_z(z, theta)), guess, max_iter=_MAX_ITER)
+    return z
+
+
+_ik_z = newton.implicit(_ik_solve, newton.dense_tangent(_f_of_z))
+
+
 def _ik_q(params: Params, pose_Q: jax.Array, guess: jax.Array) -> jax.Array:
-    return _ik_solve(params, pose_Q, guess)[0]
-
-
-@_ik_q.defjvp
-def _ik_q_jvp(primals, tangents):
-    params, pose_Q, guess = primals
-    dparams, dpose, _ = tangents
-    q = _ik_q(params, pose_Q, guess)
-
-    def f_of(p, pose):
-        return constraint_residual(p, jnp.concatenate([pose, q[6:]]))
-
-    _, df = jax.jvp(f_of, (params, pose_Q), (dparams, dpose))
-    Ju = jax.jacfwd(lambda z: constraint_residual(params, jnp.concatenate([pose_Q, z])))(q[6:])
-    dz = -jnp.linalg.solve(Ju, df)
-    return q, jnp.concatenate([dpose, dz])
+    """``q`` (24,) with ``q[:6] == pose_Q`` (6,), Newton on ``q[6:]`` from ``guess`` (18,)."""
+    return jnp.concatenate([pose_Q, _ik_z((params, pose_Q), guess)])
 
 
 def inverse_kinematics(
