@@ -17,6 +17,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ctjax import newton
+from ctjax._api import public
 from ctjax.geometry import _constraint_residual, constraint_lower, constraint_upper
 from ctjax.geometry import _home_configuration as home_configuration
 from ctjax.newton import ACCEPT_TOL, MAX_ITER, NEWTON_TOL
@@ -76,33 +77,39 @@ class KinematicsSolution(NamedTuple):
 
 
 # ------------------------------------------------------------------ Jacobians
+@public(shapes={"q": (24,)})
 def constraint_jacobian(params: Params, q: jax.Array) -> jax.Array:
     """``A = ∂f/∂q`` (18, 24) (Eq. 10), by forward-mode autodiff."""
     return jax.jacfwd(_constraint_residual, argnums=1)(params, q)
 
 
+@public(shapes={"q": (24,)})
 def split_jacobian(params: Params, q: jax.Array) -> tuple[jax.Array, jax.Array]:
     """``(J_p, J_a) = (A[:, :18], A[:, 18:])`` (Eq. 11)."""
     A = constraint_jacobian(params, q)
     return A[:, :18], A[:, 18:]
 
 
+@public(shapes={"q": (24,)})
 def passive_jacobian(params: Params, q: jax.Array) -> jax.Array:
     """``J = −J_p⁻¹ J_a`` (18, 6) (Eq. 12): ``Ẋp = J Ẋa``."""
     Jp, Ja = split_jacobian(params, q)
     return -jnp.linalg.solve(Jp, Ja)
 
 
+@public(shapes={"q": (24,)})
 def end_effector_jacobian(params: Params, q: jax.Array) -> jax.Array:
     """``J[0:6, :]`` (6, 6) (Eq. 13): rates of Q's pose (m/s, Euler-angle rates) from Ẋa."""
     return passive_jacobian(params, q)[:6]
 
 
+@public(shapes={"q": (24,)})
 def null_space(params: Params, q: jax.Array) -> jax.Array:
     """``N = [J; I6]`` (24, 6) (Eq. 31), with ``A N = 0`` and ``q̇ = N Ẋa``."""
     return jnp.concatenate([passive_jacobian(params, q), jnp.eye(6)], axis=0)
 
 
+@public(shapes={"q": (24,), "qd": (24,)})
 def constraint_drift(params: Params, q: jax.Array, qd: jax.Array) -> jax.Array:
     """``Ȧ q̇`` (18,): second directional derivative of ``f`` along ``q̇`` (m/s²)."""
     f = lambda s: _constraint_residual(params, q + s * qd)
@@ -110,6 +117,7 @@ def constraint_drift(params: Params, q: jax.Array, qd: jax.Array) -> jax.Array:
     return jax.jvp(first, (jnp.zeros(()),), (jnp.ones(()),))[1]
 
 
+@public(shapes={"q": (24,), "qd": (24,)})
 def null_space_drift(params: Params, q: jax.Array, qd: jax.Array) -> jax.Array:
     """``Ṅ Ẋa = [−J_p⁻¹ (Ȧ q̇); 0]`` (24,), for ``q̇ = N Ẋa`` (Eq. 31–32)."""
     Jp, _ = split_jacobian(params, q)
@@ -117,13 +125,17 @@ def null_space_drift(params: Params, q: jax.Array, qd: jax.Array) -> jax.Array:
     return jnp.concatenate([top, jnp.zeros(6)])
 
 
+@public(shapes={"q": (24,), "qd": (24,)})
 def null_space_dot(params: Params, q: jax.Array, qd: jax.Array) -> jax.Array:
     """``Ṅ = dN/dt`` (24, 6) along ``q̇`` (24,), by a JVP of :func:`null_space`."""
     return jax.jvp(lambda q_: null_space(params, q_), (q,), (qd,))[1]
 
 
+@public(shapes={"q": (24,)})
 def singularity_measure(params: Params, q: jax.Array) -> jax.Array:
-    """Condition number of ``J_p`` (2-norm); large near a singular configuration."""
+    """Condition number of ``J_p`` (2-norm) at ``q`` (24,); large near a singular
+    configuration.  :func:`ctjax.fast.singularity_measure` is the same quantity (without a
+    derivative)."""
     Jp, _ = split_jacobian(params, q)
     s = jnp.linalg.svd(Jp, compute_uv=False)
     return s[0] / s[-1]
@@ -156,6 +168,7 @@ def _fk_q(params: Params, xa: jax.Array, guess: jax.Array) -> jax.Array:
     return jnp.concatenate([_fk_xp((params, xa), guess), xa])
 
 
+@public(shapes={"xa": (6,), "guess": (18,)})
 def forward_kinematics(
     params: Params, xa: jax.Array, guess: jax.Array | None = None
 ) -> KinematicsSolution:
@@ -200,6 +213,7 @@ def _ik_q(params: Params, pose_Q: jax.Array, guess: jax.Array) -> jax.Array:
     return jnp.concatenate([pose_Q, _ik_z((params, pose_Q), guess)])
 
 
+@public(shapes={"pose_Q": (6,), "guess": (18,)})
 def inverse_kinematics(
     params: Params, pose_Q: jax.Array, guess: jax.Array | None = None
 ) -> KinematicsSolution:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import re
 
 import jax
 import jax.numpy as jnp
@@ -139,3 +140,96 @@ def test_singularity_measure_is_the_condition_number(params):
     # Links stretched straight along the rail (b - r = l) is a singular configuration.
     q_sing = geometry.home_configuration(params, 0.24 + 0.33, check=False)
     assert float(ctjax.singularity_measure(params, q_sing)) > 1e12
+
+
+# ------------------------------------------------- the public entry points' checks
+def _entry_points(p):
+    """(name, function, good arguments after params, index of the argument to break, its name)."""
+    from ctjax import fast
+
+    q = geometry.home_configuration(p, 0.35)
+    xa, xp, qd, v6 = q[18:], q[:18], jnp.zeros(24), jnp.zeros(6)
+    x = jnp.concatenate([xa, v6])
+    rows = lambda a: a[None]  # noqa: E731
+    return [
+        ("forward_kinematics", ctjax.forward_kinematics, (xa, xp), 0, "xa"),
+        ("inverse_kinematics", ctjax.inverse_kinematics, (q[:6], q[6:]), 0, "pose_Q"),
+        ("null_space", ctjax.null_space, (q,), 0, "q"),
+        ("null_space_dot", ctjax.null_space_dot, (q, qd), 1, "qd"),
+        ("constraint_jacobian", ctjax.constraint_jacobian, (q,), 0, "q"),
+        ("split_jacobian", ctjax.split_jacobian, (q,), 0, "q"),
+        ("passive_jacobian", ctjax.passive_jacobian, (q,), 0, "q"),
+        ("end_effector_jacobian", ctjax.end_effector_jacobian, (q,), 0, "q"),
+        ("singularity_measure", ctjax.singularity_measure, (q,), 0, "q"),
+        ("constraint_residual", ctjax.constraint_residual, (q,), 0, "q"),
+        ("body_poses", ctjax.body_poses, (q,), 0, "q"),
+        ("joint_points", ctjax.joint_points, (q,), 0, "q"),
+        ("home_configuration", lambda p_, b: ctjax.home_configuration(p_, b, check=False),
+         (jnp.asarray(0.35),), 0, "b"),
+        ("fast.forward_kinematics", fast.forward_kinematics, (xa, xp), 1, "guess"),
+        ("fast.forward_kinematics_batch", fast.forward_kinematics_batch, (rows(xa), rows(xp)), 0, "xa"),
+        ("fast.forward_dynamics", fast.forward_dynamics, (q, v6, v6), 2, "efforts"),
+        ("fast.forward_dynamics_batch", fast.forward_dynamics_batch, (rows(q), rows(v6), rows(v6)), 0,
+         "q"),
+        ("fast.reduced_model", fast.reduced_model, (q, v6), 1, "xad"),
+        ("fast.inverse_dynamics", fast.inverse_dynamics, (q, v6, v6), 2, "xadd"),
+        ("fast.inverse_dynamics_batch", fast.inverse_dynamics_batch, (rows(q), rows(v6), rows(v6)), 1,
+         "xad"),
+        ("fast.state_derivative", fast.state_derivative, (x, v6, xp), 0, "x"),
+        ("fast.rk4_step", fast.rk4_step, (x, xp, v6, v6, 1e-3), 3, "u1"),
+        ("fast.rk4_step_batch", fast.rk4_step_batch, (rows(x), rows(xp), rows(v6), rows(v6), 1e-3), 1,
+         "xp_guess"),
+        ("fast.rk4_law_batch", fast.rk4_law_batch, (rows(x), rows(xp), lambda c, xs: 0 * xs[:, :6], 1e-3),
+         0, "x"),
+        ("fast.loop_residual", fast.loop_residual, (q,), 0, "q"),
+        ("fast.singularity_measure", fast.singularity_measure, (q,), 0, "q"),
+        ("fast.passive_constraint_jacobian", fast.passive_constraint_jacobian, (q,), 0, "q"),
+    ]
+
+
+def _broken(a):
+    """``a`` with one more entry on its last axis (a scalar becomes a (2,) array)."""
+    a = jnp.asarray(a)
+    return jnp.zeros(a.shape[:-1] + (a.shape[-1] + 1,)) if a.ndim else jnp.zeros(2)
+
+
+def _raises(exc, fn, *args, match=""):
+    """Whether ``fn(*args)`` raises ``exc`` with a message matching ``match``."""
+    try:
+        fn(*args)
+    except exc as e:
+        return re.search(match, str(e)) is not None
+    return False
+
+
+def test_entry_points_name_a_wrong_shape(params):
+    # e.g. forward_kinematics(p, zeros(7)) used to solve a 25-coordinate "robot" and say converged
+    failed = []
+    for name, fn, args, k, arg in _entry_points(params):
+        bad = list(args)
+        bad[k] = _broken(args[k])
+        if not _raises(ValueError, fn, params, *bad, match=rf"\b{arg}\b must have shape"):
+            failed.append(f"{name}: no ValueError naming {arg}")
+        if not _raises(TypeError, fn, {"r_Q": 0.24}, *args, match="params must be a ctjax.Params"):
+            failed.append(f"{name}: no TypeError naming params")
+    assert not failed, failed
+
+
+def test_entry_points_refuse_float32_inside_jit(params):
+    entries = _entry_points(params)
+    failed = []
+    jax.config.update("jax_enable_x64", False)
+    try:
+        for name, fn, args, _, _ in entries:
+            arrays = [a for a in args if not callable(a)]
+
+            def call(*arrays_, fn=fn, args=args):
+                it = iter(arrays_)
+                return fn(params, *[a if callable(a) else next(it) for a in args])
+
+            if not _raises(ctjax.PrecisionError, jax.jit(call), *arrays):
+                failed.append(name)
+    finally:
+        jax.config.update("jax_enable_x64", True)
+    assert jnp.zeros(()).dtype == jnp.float64
+    assert not failed, f"no PrecisionError in float32 from {failed}"

@@ -18,6 +18,7 @@ import jax
 import jax.numpy as jnp
 
 from ctjax import robot
+from ctjax._api import public
 from ctjax.dynamics import ReducedModel
 from ctjax.fast._algebra import (
     _add,
@@ -293,6 +294,7 @@ def _forward_dynamics_jvp(primals, tangents):
     return xs, jnp.stack(_mass_solve(terms, [deff[i] - dtau[i] for i in range(6)]))
 
 
+@public(shapes={"q": (24,), "xad": (6,)})
 def reduced_model(params: Params, q: jax.Array, xad: jax.Array) -> ReducedModel:
     """The reduced model (Eq. 34) ``M̃ Ẍa + bias = F̄`` at a closed ``q`` (24,).
 
@@ -314,6 +316,7 @@ def reduced_model(params: Params, q: jax.Array, xad: jax.Array) -> ReducedModel:
 reduced_model_fast = reduced_model
 
 
+@public(shapes={"q": (24,), "xad": (6,), "efforts": (6,)})
 def forward_dynamics(params: Params, q: jax.Array, xad: jax.Array, efforts: jax.Array) -> jax.Array:
     """Actuator accelerations ``Ẍa`` (6,) from a closed ``q`` (24,), ``Ẋa`` (6,) and efforts.
 
@@ -324,6 +327,7 @@ def forward_dynamics(params: Params, q: jax.Array, xad: jax.Array, efforts: jax.
     return _forward_dynamics(params, *_col(q, xad, efforts))[:, 0]
 
 
+@public(shapes={"q": (None, 24), "xad": (None, 6), "efforts": (None, 6)})
 def forward_dynamics_batch(params: Params, q: jax.Array, xad: jax.Array,
                            efforts: jax.Array) -> jax.Array:
     """:func:`forward_dynamics` over rows: ``q`` (B, 24), ``xad``, ``efforts`` (B, 6) → (B, 6).
@@ -344,6 +348,7 @@ def _check_method(method):
         raise ValueError(f"unknown inverse-dynamics method {method!r}; use one of {_METHODS}")
 
 
+@public(shapes={"q": (24,), "xad": (6,), "xadd": (6,)}, static_argnames=('method',))
 def inverse_dynamics(params: Params, q: jax.Array, xad: jax.Array, xadd: jax.Array,
                      method: str = "virtual-work") -> tuple[jax.Array, jax.Array]:
     """Efforts ``[T1..3, F1..3]`` (6,) and multipliers ``λ`` (18,) (N), as
@@ -361,6 +366,7 @@ def inverse_dynamics(params: Params, q: jax.Array, xad: jax.Array, xadd: jax.Arr
     return eff[:, 0], lam[:, 0]
 
 
+@public(shapes={"q": (None, 24), "xad": (None, 6), "xadd": (None, 6)}, static_argnames=('method',))
 def inverse_dynamics_batch(params: Params, q: jax.Array, xad: jax.Array, xadd: jax.Array,
                            method: str = "virtual-work") -> tuple[jax.Array, jax.Array]:
     """:func:`inverse_dynamics` over rows: ``q`` (B, 24), ``xad, xadd`` (B, 6).

@@ -7,6 +7,7 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
+from ctjax._api import public
 from ctjax.fast._algebra import _col, _f64, _in_chunks, _rows_to_cols
 from ctjax.fast.dynamics import _forward_dynamics
 from ctjax.fast.kinematics import _forward_kinematics
@@ -52,6 +53,7 @@ def _rk4_step(params: Params, x, xp_guess, u0, u1, dt):
     return _rk4_cols(params, x, xp_guess, linear_inputs(u0, u1), dt, (u0, u1))
 
 
+@public(shapes={"x": (12,), "efforts": (6,), "xp_guess": (18,)})
 def state_derivative(params: Params, x: jax.Array, efforts: jax.Array, xp_guess: jax.Array):
     """``ẋ = [Ẋa, Ẍa]`` (12,) (Eq. 36); same as :func:`ctjax.simulation.state_derivative`.
 
@@ -63,6 +65,7 @@ def state_derivative(params: Params, x: jax.Array, efforts: jax.Array, xp_guess:
     return xdot[:, 0], _join(xp)[:, 0], ok[0]
 
 
+@public(shapes={"x": (12,), "xp_guess": (18,), "u0": (6,), "u1": (6,), "dt": ()})
 def rk4_step(params: Params, x: jax.Array, xp_guess: jax.Array, u0: jax.Array, u1: jax.Array,
              dt: float | jax.Array):
     """One RK4 step (efforts linear from ``u0`` to ``u1``), as :func:`ctjax.simulation.rk4_step`.
@@ -75,6 +78,7 @@ def rk4_step(params: Params, x: jax.Array, xp_guess: jax.Array, u0: jax.Array, u
     return xn[:, 0], xp[:, 0], ok[0]
 
 
+@public(shapes={"x": (None, 12), "xp_guess": (None, 18), "u0": (None, 6), "u1": (None, 6), "dt": ()})
 def rk4_step_batch(params: Params, x: jax.Array, xp_guess: jax.Array, u0: jax.Array,
                    u1: jax.Array, dt: float | jax.Array):
     """:func:`rk4_step` over rows: ``x`` (B, 12), ``xp_guess`` (B, 18), ``u0, u1`` (B, 6).
@@ -86,6 +90,7 @@ def rk4_step_batch(params: Params, x: jax.Array, xp_guess: jax.Array, u0: jax.Ar
     return xn.T, xp.T, ok
 
 
+@public(shapes={"x": (None, 12), "xp_guess": (None, 18), "dt": ()}, jit=False)
 def rk4_law_batch(params: Params, x: jax.Array, xp_guess: jax.Array,
                   inputs, dt: float | jax.Array, deps=()):
     """One RK4 step of every row under a control law: ``x`` (B, 12), ``xp_guess`` (B, 18),

@@ -23,6 +23,7 @@ import numpy as np
 from jax import lax
 
 from ctjax import newton, robot
+from ctjax._api import public
 from ctjax.fast._algebra import (
     _add,
     _barrier,
@@ -209,12 +210,14 @@ def _loop_residual(params: Params, q: jax.Array) -> jax.Array:
     return _stack18(*_residuals(params, _geometry(params, _cfg(q))))
 
 
+@public(shapes={"q": (24,)})
 def loop_residual(params: Params, q: jax.Array) -> jax.Array:
     """The 18 loop-closure constraints ``f(q)`` (m) at ``q`` (24,), closed form; equals
     :func:`ctjax.geometry.constraint_residual` to round-off."""
     return _loop_residual(params, jnp.asarray(q, dtype=jnp.float64)[:, None])[:, 0]
 
 
+@public(shapes={"q": (24,)})
 def passive_constraint_jacobian(params: Params, q: jax.Array) -> jax.Array:
     """``J_p = ∂f/∂q_p`` (18, 18) at ``q`` (24,): the first block of
     :func:`ctjax.kinematics.split_jacobian`, by forward mode through the closed-form
@@ -223,6 +226,7 @@ def passive_constraint_jacobian(params: Params, q: jax.Array) -> jax.Array:
     return jax.jacfwd(lambda xp: loop_residual(params, jnp.concatenate([xp, q[18:]])))(q[:18])
 
 
+@public(shapes={"q": (24,)})
 def singularity_measure(params: Params, q: jax.Array) -> jax.Array:
     """``cond(J_p)`` (2-norm) at ``q`` (24,), as :func:`ctjax.kinematics.singularity_measure`
     (the same matrix, :func:`passive_constraint_jacobian`).  No derivative: a status."""
@@ -460,6 +464,7 @@ def _forward_kinematics(params: Params, xa, guess) -> KinematicsSolution:
     return KinematicsSolution(q, *newton.status(_loop_residual(params, q)))
 
 
+@public(shapes={"xa": (6,), "guess": (18,)})
 def forward_kinematics(params: Params, xa: jax.Array, guess: jax.Array | None = None
                        ) -> KinematicsSolution:
     """Passive coordinates from the actuators (two Newton solves: lower, then upper half).
@@ -477,6 +482,7 @@ def forward_kinematics(params: Params, xa: jax.Array, guess: jax.Array | None = 
     return KinematicsSolution(sol.q[:, 0], sol.residual[0], sol.converged[0])
 
 
+@public(shapes={"xa": (None, 6), "guess": (None, 18)})
 def forward_kinematics_batch(params: Params, xa: jax.Array, guess: jax.Array
                              ) -> KinematicsSolution:
     """:func:`forward_kinematics` over rows: ``xa`` (B, 6), ``guess`` (B, 18).
