@@ -148,7 +148,7 @@ def _f_of_xp(xp, theta):
 
 
 def _fk_solve(theta, guess):
-    """Two 9×9 Newton solves (lower half, then upper half, MODEL.md): ``Xp`` (18,)."""
+    """Two 9×9 Newton solves (lower half, then upper half, docs/conventions.md): ``Xp`` (18,)."""
     params, xa = theta
     q0 = jnp.concatenate([guess, xa])
     z_lo, _ = newton.iterate(*newton.dense_step(
@@ -178,7 +178,7 @@ def forward_kinematics(
       params: robot parameters.
       xa: actuators ``[beta1, beta2, beta3, b1, b2, b3]`` (6,), rad and m.
       guess: passive coordinates (18,) to start from (e.g. the previous step); the
-        MODEL.md home pose at the mean of ``b`` when omitted.
+        docs/conventions.md home pose at the mean of ``b`` when omitted.
 
     Returns:
       :class:`KinematicsSolution`; differentiable in ``params`` and ``xa``.

@@ -7,14 +7,14 @@ x, y, z and hinge z, y, x joints, which MuJoCo composes in order, so
 ``b_i`` and the two link hinges ``au_i``, ``ad_i``), six site-to-site ``connect``
 equalities for the spherical joints (Eq. 9), a motor on each active joint (order
 ``[T1, T2, T3, F1, F2, F3]``, N m about the beta axes and N along the rails) and a
-keyframe ``home`` at the MODEL.md home pose (b = 0.35 m, beta = 0).  Joint names are
+keyframe ``home`` at the docs/conventions.md home pose (b = 0.35 m, beta = 0).  Joint names are
 ctjax's coordinate names (``xQ`` … ``b3``), so ``qpos`` maps to ctjax's ``q`` by name
 (:func:`to_mujoco_qpos` / :func:`from_mujoco_qpos`).
 
 MuJoCo refuses, at compile time, inertias that violate the triangle inequality of
 principal moments or have a zero principal moment.  The paper's ``I_Q`` does the
 former and the links, revolute actuators and carriages the latter, so
-:func:`adjust_inertia` applies MODEL.md's minimal adjustment: zero (or tiny) moments
+:func:`adjust_inertia` applies docs/conventions.md's minimal adjustment: zero (or tiny) moments
 raised to ``min_moment`` (1e-9 kg m²), then the largest moment lowered onto the
 limit ``A + B``.  :func:`adjusted_params` gives the same change as a ``Params``, so
 that its effect on the efforts can be measured with ctjax itself.
@@ -47,7 +47,7 @@ _INERTIA_NAMES = tuple(dict.fromkeys(b.inertia for b in robot.BODIES))
 
 # ------------------------------------------------------------------ inertias
 def adjust_inertia(I, min_moment: float = MIN_MOMENT) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """MODEL.md's minimal change that makes an inertia acceptable to MuJoCo.
+    """docs/conventions.md's minimal change that makes an inertia acceptable to MuJoCo.
 
     ``I`` (3, 3) kg m², symmetric.  Returns ``(I_new (3, 3), moments (3,), axes (3, 3))``:
     the principal moments (ascending) after raising any below ``min_moment`` to it and
@@ -139,7 +139,7 @@ def build_mjcf(
 
     lines = [
         '<mujoco model="ct3rprs">',
-        '  <!-- CT-3RPRS parallel robot, written by ctjax (conventions of shared/MODEL.md: '
+        '  <!-- CT-3RPRS parallel robot, written by ctjax (conventions of docs/conventions.md: '
         'y up, SI units). Inertias adjusted for MuJoCo: see ctjax.bridges.mujoco_bridge. -->',
         '  <compiler angle="radian" inertiafromgeom="false" autolimits="true"/>',
         f'  <option timestep="{_v(timestep)}" gravity="0 {_v(-p["g"])} 0" '
@@ -297,7 +297,7 @@ def from_mujoco_qpos(model, qpos) -> np.ndarray:
 
 
 def closure_residual(model, data) -> np.ndarray:
-    """``tip − point`` of the six closures (18,), m, world, MODEL.md order; needs the
+    """``tip − point`` of the six closures (18,), m, world, docs/conventions.md order; needs the
     site positions of ``data`` to be current (``mj_kinematics`` or a step)."""
     out = []
     for k, other in _CLOSURE_SITES:

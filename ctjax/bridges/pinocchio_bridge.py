@@ -19,7 +19,7 @@ Every joint has one coordinate, so Pinocchio's ``q`` (and ``v``, ``a``, ``tau``)
 permutation of ctjax's 24 coordinates; :func:`to_pinocchio_q` /
 :func:`from_pinocchio_q` are that map, the only place it lives.
 
-Loop closures (Eq. 9, MODEL.md order): ``RigidConstraintModel`` of type
+Loop closures (Eq. 9, docs/conventions.md order): ``RigidConstraintModel`` of type
 ``CONTACT_3D`` in ``LOCAL_WORLD_ALIGNED`` axes between the lower link tip
 ``[0, l_d, 0]`` (on ``Ld_i``) and ``A_i`` (on the world), then the upper link tip
 ``[0, l_u, 0]`` (on ``Lu_i``) and ``C_i`` (on Q).  Their Jacobian is
@@ -56,12 +56,12 @@ class PinocchioRobot(NamedTuple):
     """A Pinocchio model of the CT-3RPRS.
 
     ``model`` (pin.Model, the tree), ``data`` (its pin.Data, scratch space),
-    ``constraint_models`` (list of 6 pin.RigidConstraintModel, MODEL.md order: lower
+    ``constraint_models`` (list of 6 pin.RigidConstraintModel, docs/conventions.md order: lower
     closures of legs 1–3, then upper), ``constraint_datas`` (their data),
     ``perm`` (24,) int: ``q_pin = q_ctjax[perm]`` (the coordinate map), ``inv_perm``
     its inverse, ``tip_frames`` / ``point_frames`` (6 frame ids each, same order as
     the closures: link tip, and the A_i / C_i point it must meet), ``body_frames``
-    (14 frame ids, order ``ctjax.geometry.BODY_NAMES``, each at the body's MODEL.md
+    (14 frame ids, order ``ctjax.geometry.BODY_NAMES``, each at the body's docs/conventions.md
     frame, not at its COM).
     """
 
@@ -217,7 +217,7 @@ def point_positions(robot: PinocchioRobot, q) -> tuple[np.ndarray, np.ndarray]:
 
 
 def closure_residual(robot: PinocchioRobot, q) -> np.ndarray:
-    """Loop-closure residual ``tip − point`` (18,), m, MODEL.md order (Eq. 9)."""
+    """Loop-closure residual ``tip − point`` (18,), m, docs/conventions.md order (Eq. 9)."""
     tips, pts = point_positions(robot, q)
     return (tips - pts).reshape(_N - 6)
 
@@ -282,7 +282,7 @@ def inverse_dynamics(robot: PinocchioRobot, q, qd, qdd) -> tuple[np.ndarray, np.
     ``τ_tree = Bᵀ F̄ − Aᵀ λ`` (Eq. 26–30) with ``A`` Pinocchio's closure Jacobian and
     ``B`` the selection of the actuated coordinates, a square 24×24 solve for
     ``F̄ = [T1..3, F1..3]`` (N m, N) and ``λ`` (N, world axes; the force the link tip
-    exerts on the base, rows 0–8, or on the platform, rows 9–17: MODEL.md's sign).
+    exerts on the base, rows 0–8, or on the platform, rows 9–17: docs/conventions.md's sign).
     """
     m, d = robot.model, robot.data
     tau = from_pinocchio_q(robot, pin.rnea(m, d, to_pinocchio_q(robot, q),
@@ -299,7 +299,7 @@ def forward_dynamics(robot: PinocchioRobot, q, qd, efforts, *, return_lambda: bo
 
     ``q``, ``qd`` (24,) a state consistent with the loops; ``efforts`` (6,)
     ``[T1..3, F1..3]`` (N m, N).  With ``return_lambda`` also the reactions ``λ`` (18,)
-    in MODEL.md's sign (Pinocchio's constraint forces act on the link tips, which is
+    in docs/conventions.md's sign (Pinocchio's constraint forces act on the link tips, which is
     ``−λ``).
     """
     m, d = robot.model, robot.data

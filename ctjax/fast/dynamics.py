@@ -359,7 +359,7 @@ def inverse_dynamics(params: Params, q: jax.Array, xad: jax.Array, xadd: jax.Arr
     generalised forces ``h`` in twist coordinates, ``λ`` from the passive rows
     ``h_p + C_pᵀλ = 0`` by the transposed structured solves (upper half first), and
     ``F̄ = h_a + C_aᵀλ`` (Eq. 30/40).  ``λ`` is coordinate-free (the joint reaction
-    forces, MODEL.md sign), so it equals the reference's.
+    forces, docs/conventions.md sign), so it equals the reference's.
     """
     _check_method(method)
     eff, lam = _inverse_dynamics(params, *_col(q, xad, xadd))

@@ -47,7 +47,7 @@ from ctjax.kinematics import _MAX_ITER, KinematicsSolution
 from ctjax.params import Params
 from ctjax.robot import LEG_ANGLES
 
-# Leg angle cosines / sines (MODEL.md), shaped (3 legs, 1) to broadcast over the batch.
+# Leg angle cosines / sines (docs/conventions.md), shaped (3 legs, 1) to broadcast over the batch.
 _CG = np.cos(np.array(LEG_ANGLES))[:, None]
 _SG = np.sin(np.array(LEG_ANGLES))[:, None]
 
@@ -201,7 +201,7 @@ def _residuals(params: Params, g: _Geo):
 
 
 def _stack18(lo, up):
-    """Residual V3s → (18, batch) in MODEL.md order (legs 1–3 lower, then upper)."""
+    """Residual V3s → (18, batch) in docs/conventions.md order (legs 1–3 lower, then upper)."""
     n = jnp.shape(lo[0])[1:]
     return jnp.concatenate([jnp.stack(lo, 1).reshape((9,) + n), jnp.stack(up, 1).reshape((9,) + n)])
 
@@ -471,7 +471,7 @@ def forward_kinematics(params: Params, xa: jax.Array, guess: jax.Array | None = 
 
     Same signature and meaning as :func:`ctjax.kinematics.forward_kinematics`:
     ``xa`` (6,) ``[beta1..3 (rad), b1..3 (m)]``, ``guess`` (18,) passive coordinates to
-    start from (the MODEL.md home pose at the mean ``b`` if omitted).  Returns a
+    start from (the docs/conventions.md home pose at the mean ``b`` if omitted).  Returns a
     :class:`~ctjax.kinematics.KinematicsSolution`, differentiable in ``params`` and
     ``xa`` by the implicit function theorem.
     """
