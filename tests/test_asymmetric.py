@@ -162,11 +162,12 @@ def test_fast_matches_reference(params, states):
     assert bool(np.all(sol.converged))
     _close(sol.q, q, TOL_Q, "FK q")
     fd = jax.jit(fast.forward_dynamics_batch)(params, q, xad, eff)
-    _close(fd, jax.vmap(lambda *a: _ref_fd(params, *a))(q, xad, eff), RTOL_DYN, "Ẍa")
     e, lam = jax.jit(fast.inverse_dynamics_batch)(params, q, xad, xadd)
-    e_ref, lam_ref = jax.vmap(lambda *a: _ref_id(params, *a))(q, xad, xadd)
-    _close(e, e_ref, RTOL_DYN, "efforts")
-    _close(lam, lam_ref, RTOL_DYN, "λ")
+    for k in range(N_STATES):  # the unbatched reference programs, also used below
+        _close(fd[k], _ref_fd(params, q[k], xad[k], eff[k]), RTOL_DYN, "Ẍa")
+        e_ref, lam_ref = _ref_id(params, q[k], xad[k], xadd[k])
+        _close(e[k], e_ref, RTOL_DYN, "efforts")
+        _close(lam[k], lam_ref, RTOL_DYN, "λ")
     for got, ref, name in zip(fast.reduced_model(params, q[0], xad[0]), _ref_reduced(params, q[0], xad[0]),
                               ("M_tilde", "bias", "G_tilde"), strict=True):
         _close(got, ref, RTOL_DYN, name)
