@@ -365,5 +365,10 @@ def test_the_table_reaches_every_engine(params):
     assert sorted(m.body(k).name for k in range(1, m.nbody)) == sorted(names)
     masses = np.asarray(ctjax.body_masses(params))
     assert np.allclose([m.body(n).mass[0] for n in names], masses, rtol=0, atol=1e-15)
+    import casadi as ca
+
     cm = CasadiModel(params)
-    assert cm.P["m_u"] == float(params.m_u)
+    _, _, cm_masses, cm_inertias, _ = CasadiModel._bodies(cm.P, {n: np.asarray(getattr(params, n)) for n in
+                                                          mjb._INERTIA_NAMES}, ca.SX.sym("q", 24))
+    assert np.array_equal(cm_masses, masses)
+    assert np.array_equal(np.stack(cm_inertias), np.asarray(ctjax.body_inertias(params)))
