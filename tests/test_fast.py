@@ -144,7 +144,8 @@ def test_forward_dynamics_matches_reference(params, states, fd_batch):
 
 def test_reduced_model_matches_reference(params, states):
     q, xad = states["q"][2], states["xad"][2]
-    got = fast.reduced_model_fast(params, q, xad)
+    got = fast.reduced_model(params, q, xad)
+    assert fast.reduced_model_fast is fast.reduced_model  # the former name, an alias
     ref = virtual_work.reduced_model_fast(params, q, xad)
     for name, a, b in zip(("M_tilde", "bias", "G_tilde"), got, ref, strict=True):
         _close(a, b, RTOL_DYN, name)
