@@ -36,7 +36,7 @@ from ctjax.fast._algebra import (
     _solve_t,
     _sub,
 )
-from ctjax.fast.kinematics import _cfg_dot, _constraint_rate, _Geo, _geometry, _rates, _stack18, _State, _state
+from ctjax.fast.kinematics import _cfg_dot, _constraint_rate, _Geo, _geometry, _length, _rates, _stack18, _State, _state
 from ctjax.params import Params
 
 # ---------------------------------------------------------- body kinematics
@@ -401,11 +401,11 @@ def _inverse_dynamics_at(params: Params, st: _State, xad, xadd):
         return tuple(jnp.sum(c, axis=-2) for c in v)
 
     # upper half: Σ λ_up = h_vQ, Σ s × λ_up = h_ωQ, l_u x·λ_up = h_au
-    ax = _mul(h_au / params.l_u, g.up.x)
+    ax = _mul(h_au / _length(params, "Lu"), g.up.x)
     lam_up = _add(ax, mu_nu(st.fac.up, g.up, (_sub(hQv, legsum(ax)),
                                               _sub(hQw, legsum(_cross(g.s, ax))))))
     # lower half: Σ λ_lo = −h_vP − Σ λ_up, Σ r × λ_lo = −h_ωP − Σ r_u × λ_up, l_d x·λ_lo = h_ad
-    axd = _mul(h_ad / params.l_d, g.lo.x)
+    axd = _mul(h_ad / _length(params, "Ld"), g.lo.x)
     f_v = _mul(-1.0, _add(hPv, legsum(lam_up), legsum(axd)))
     f_w = _mul(-1.0, _add(hPw, legsum(_cross(g.up.r, lam_up)), legsum(_cross(g.lo.r, axd))))
     lam_lo = _add(axd, mu_nu(st.fac.lo, g.lo, (f_v, f_w)))

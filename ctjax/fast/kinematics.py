@@ -291,7 +291,7 @@ def _lower_twist(fac, lo: _Leg, k):
 
 def _lower_rate(params: Params, lo: _Leg, k, vP, wP):
     """``ȧd``: each lower tip moves by ``−l_d x ȧd``."""
-    return _dot(lo.x, _add(k, _expand(vP), _cross(_expand(wP), lo.r))) / params.l_d
+    return _dot(lo.x, _add(k, _expand(vP), _cross(_expand(wP), lo.r))) / _length(params, "Ld")
 
 
 def _upper_twist(fac, up: _Leg, k):
@@ -301,7 +301,7 @@ def _upper_twist(fac, up: _Leg, k):
 
 def _upper_rate(params: Params, up: _Leg, s, k, vQ, wQ):
     """``ȧu``: each upper tip moves by ``−l_u x ȧu`` relative to Q's joint."""
-    return _dot(up.x, _sub(k, _add(_expand(vQ), _cross(_expand(wQ), s)))) / params.l_u
+    return _dot(up.x, _sub(k, _add(_expand(vQ), _cross(_expand(wQ), s)))) / _length(params, "Lu")
 
 
 def _passive_rates(params: Params, g: _Geo, fac: _Factors, dbeta, db, e_lo, e_up):
@@ -334,8 +334,8 @@ def _constraint_rate(params: Params, g: _Geo, u):
         return _add(vP, _cross(wP, leg.r), _mul(dbeta, _cross(g.ez, leg.r)), _mul(db, g.ez),
                     _mul(-length * da, leg.x))
 
-    return (tip(g.lo, dad, params.l_d),
-            _sub(tip(g.up, dau, params.l_u), _add(vQ, _cross(wQ, g.s))))
+    return (tip(g.lo, dad, _length(params, "Ld")),
+            _sub(tip(g.up, dau, _length(params, "Lu")), _add(vQ, _cross(wQ, g.s))))
 
 
 # ------------------------------------------------------- an evaluated state
