@@ -78,7 +78,7 @@ def inverse_dynamics(
 def follow_path(params: Params, xa: jax.Array, guess: jax.Array | None = None) -> KinematicsSolution:
     """Forward kinematics along rows of actuator values ``xa`` (T, 6), warm-started (jitted).
 
-    Starts from ``guess`` (18,) or, by default, from the MODEL.md home pose at the mean
+    Starts from ``guess`` (18,) or, by default, from the home pose (docs/conventions.md) at the mean
     of the first row's ``b`` and walks a straight line in actuator space to the first
     row (continuation), so that a first row far from home still assembles.
     """

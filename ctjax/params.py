@@ -1,6 +1,6 @@
 """Robot parameters: a frozen dataclass that is a JAX pytree.
 
-Names, units and defaults follow ``shared/MODEL.md`` (Table 3 of the paper plus the
+Names, units and defaults follow ``docs/conventions.md`` (Table 3 of the paper plus the
 documented ctjax defaults).  Every field is an array leaf, so ``jax.grad`` with respect
 to a mass or a length just works, and ``jax.vmap`` over a batch of parameters (see
 :func:`stack_params`) runs a parameter sweep as one call.
@@ -88,7 +88,7 @@ _PAPER_SCALARS: dict[str, float] = {
     "r_Q": 0.24, "r_o": 0.24, "l_u": 0.33, "l_d": 0.33, "h_r": 0.03, "h_s": 0.03,
     "m_Q": 1.63, "m_BA": 0.09, "m_RA": 0.12, "m_SA": 0.56, "m_u": 0.88, "m_d": 0.88,
     "g": 9.8,
-    # ctjax defaults the paper does not give (MODEL.md); d_CLu/d_CLd follow l_u/l_d.
+    # ctjax defaults the paper does not give (docs/conventions.md); d_CLu/d_CLd follow l_u/l_d.
     "r_p": 0.10, "d_CRA": 0.0, "d_CQ": 0.01,
     "b_min": 0.28, "b_max": 0.50, "beta_max": 0.6,
 }
@@ -155,7 +155,7 @@ class Params:
     # ----------------------------------------------------------------- builders
     @classmethod
     def paper(cls, **overrides: Any) -> Params:
-        """The paper's robot (Table 3 + MODEL.md defaults), with optional overrides.
+        """The paper's robot (Table 3 + the defaults of docs/conventions.md), with optional overrides.
 
         ``d_CLu`` and ``d_CLd`` default to half of the (possibly overridden) link
         lengths.  Unknown names raise :class:`ParamsError`.

@@ -9,7 +9,7 @@ and the actuator efforts balance their virtual work (Eq. 40)::
     F̄ = −Σ_b (J_v,bᵀ F_b + J_ω,bᵀ T_b)
 
 where ``J_v,b`` and ``J_ω,b`` map Ẋa to the COM velocity and the **angular velocity**
-of body ``b`` (MODEL.md: the paper's pairing of torques with Euler-angle rates is only
+of body ``b`` (docs/conventions.md: the paper's pairing of torques with Euler-angle rates is only
 right through the angular-velocity Jacobian).  This path shares only the body poses
 with the Euler–Lagrange one (``ctjax.dynamics``): no energies, no Hessians.
 

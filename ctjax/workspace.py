@@ -2,7 +2,7 @@
 
 The *constant-orientation workspace* is the set of platform positions ``Q = (xQ, yQ,
 zQ)`` (m, world frame, y up) that the robot reaches at a given orientation
-``(psiQ, thetaQ, phiQ)`` (rad, MODEL.md Euler angles) **in its home working mode**
+``(psiQ, thetaQ, phiQ)`` (rad, Euler angles of docs/conventions.md) **in its home working mode**
 (every upper link above its hinge, every lower link below, ``sin(au_i) > 0`` and
 ``sin(ad_i) > 0``), with the actuators inside their limits
 (``|beta_i| <= beta_max``, ``b_min <= b_i <= b_max``, from :class:`~ctjax.Params`)

@@ -107,7 +107,7 @@ def main(argv: list[str] | None = None) -> int:
     # 3. README figures: the robot at home, one frame of the Eq. 42 motion
     home = np.asarray(ctjax.home_configuration(params, 0.35))
     plot_robot(params, home, out / "robot_home.png",
-               title="home pose: beta = 0, b = 0.35 m (MODEL.md)")
+               title="home pose: beta = 0, b = 0.35 m")
     s = sample("eq42", np.linspace(0.0, 2.0, 41))
     res = ctjax.inverse_dynamics_path(params, s.xa, s.xad, s.xadd)
     if not np.asarray(res.converged).all():

@@ -20,7 +20,7 @@ ctjax.configure()
 # pytest-xdist (``--dist loadfile``, one file per worker at a time) starts them at once and
 # the light files fill in beside them; in collection (alphabetical) order the solver's file
 # started last and ran alone for its last ~6 min.
-_HEAVY_FIRST = ("test_optimize.py", "test_benchmark_smoke.py", "test_optimize_derivatives.py",
+_HEAVY_FIRST = ("test_optimize.py", "test_asymmetric.py", "test_benchmark_smoke.py", "test_optimize_derivatives.py",
                 "test_simulation.py", "test_dynamics.py", "test_fast.py", "test_casadi_model.py")
 
 
@@ -38,7 +38,7 @@ _B_RANGE = (0.32, 0.42)  # m
 @pytest.fixture(scope="session")
 def params() -> ctjax.Params:
     with warnings.catch_warnings():
-        warnings.simplefilter("ignore", ctjax.ParamsWarning)  # the paper's I_Q (MODEL.md)
+        warnings.simplefilter("ignore", ctjax.ParamsWarning)  # the paper's I_Q (docs/conventions.md)
         return ctjax.Params.paper()
 
 

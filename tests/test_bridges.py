@@ -1,4 +1,4 @@
-"""ctjax against two independent multibody engines: Pinocchio and MuJoCo (issue 3).
+"""ctjax against two independent multibody engines: Pinocchio and MuJoCo.
 
 Both bridges are built from the same ``Params``; every check runs for the paper's
 robot and for a non-default one (l_u != l_d, r_Q != r_o, other masses and offsets).
@@ -28,12 +28,13 @@ ROOT = Path(__file__).resolve().parents[1]
 # Tolerances, with the reason for each.
 GEOM_TOL = 1e-12      # m: both engines compose the same transforms; round-off of ~0.3 m
 MATRIX_RTOL = 1e-12   # relative to the largest entry: same kinetic energy, same coordinates
-ID_TOL = 1e-9         # of each effort's peak: the issue's round-off target for Pinocchio
+ID_TOL = 1e-9         # of each effort's peak: round-off: two exact formulations of one model
 FD_RTOL = 1e-9        # relative: KKT solve vs ctjax's null-space reduction (cond ~1e3)
 # MuJoCo servo run along Eq. 41 (dt = 1e-4 s, omega = 5000 rad/s) against ctjax on the
 # same (adjusted) inertias, after 10 ms of start-up: measured max 2.7e-4 % of each
-# effort's peak (F2, worst) over 0.2 s and over 1 s (/tmp measurement, see the README);
-# the bound is 4x that, and 10x tighter than the issue's target of 0.01 %.
+# effort's peak (F2, worst) over 0.2 s and over 1 s (experiments/engine_validation.py,
+# docs/validation.md); the bound is 4x that, and 10x tighter than 0.01 %, the agreement the paper
+# reports against Simscape.
 MUJOCO_PCT = 1e-3
 
 

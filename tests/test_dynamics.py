@@ -153,7 +153,7 @@ def test_forward_dynamics_inverts_inverse_dynamics(robot):
 
 
 def test_reactions_balance_the_whole_robot_and_the_platform(robot):
-    """Newton's law for the whole robot and for Q alone fixes Σλ (sign of MODEL.md)."""
+    """Newton's law for the whole robot and for Q alone fixes Σλ (sign of docs/conventions.md)."""
     p, _, out = robot
     m = np.asarray(ctjax.body_masses(p))
     g = np.asarray(p.gravity)

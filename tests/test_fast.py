@@ -36,7 +36,7 @@ RTOL_GRAD = 1e-8
 @pytest.fixture(scope="module")
 def params():
     with warnings.catch_warnings():
-        warnings.simplefilter("ignore", ctjax.ParamsWarning)  # the paper's I_Q (MODEL.md)
+        warnings.simplefilter("ignore", ctjax.ParamsWarning)  # the paper's I_Q (docs/conventions.md)
         return ctjax.Params.paper()
 
 

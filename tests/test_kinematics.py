@@ -21,7 +21,7 @@ FD_TOL = 1e-8
 
 def test_home_pose_numbers_of_model_md(params):
     q = geometry.home_configuration(params, 0.35)
-    # MODEL.md: au = ad = acos(1/3) ~ 1.2310, yP ~ 0.3711 m, yQ ~ 0.7423 m for b = 0.35.
+    # docs/conventions.md: au = ad = acos(1/3) ~ 1.2310, yP ~ 0.3711 m, yQ ~ 0.7423 m for b = 0.35.
     a = math.acos((0.35 - 0.24) / 0.33)
     assert a == pytest.approx(1.2310, abs=1e-4)
     yP = 0.03 + 0.03 + 0.33 * math.sin(a)
@@ -84,7 +84,7 @@ def test_jp_is_block_triangular_and_A_N_vanishes(params):
     q, _, _ = random_states(params, 4, seed=7)
     for qi in q:
         A = np.asarray(ctjax.constraint_jacobian(params, qi))
-        # Base constraints do not depend on Q's pose nor on au (MODEL.md structure).
+        # Base constraints do not depend on Q's pose nor on au (docs/conventions.md structure).
         assert np.all(A[:9][:, list(geometry.IDX_UPPER)] == 0.0)
         N = np.asarray(ctjax.null_space(params, qi))
         assert np.abs(A @ N).max() < 1e-12  # exact identity up to round-off of a 18x18 solve

@@ -15,7 +15,7 @@ from ctjax import Params, ParamsError, ParamsWarning
 
 
 def test_paper_defaults_match_table3_and_model_md(params):
-    # Table 3 of the paper and MODEL.md's documented defaults.
+    # Table 3 of the paper and the defaults of docs/conventions.md.
     expected = dict(r_Q=0.24, r_o=0.24, l_u=0.33, l_d=0.33, h_r=0.03, h_s=0.03, m_Q=1.63,
                     m_u=0.88, m_d=0.88, m_BA=0.09, m_RA=0.12, m_SA=0.56, g=9.8, r_p=0.10,
                     d_CRA=0.0, d_CQ=0.01, d_CLu=0.165, d_CLd=0.165, b_min=0.28, b_max=0.50,

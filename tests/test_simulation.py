@@ -48,7 +48,7 @@ INV_RTOL = 1e-10      # ‖J_p⁻¹‖_F, Gauss–Jordan against LAPACK: ~cond·
 
 def _params(**kw):
     with warnings.catch_warnings():
-        warnings.simplefilter("ignore", ctjax.ParamsWarning)  # the paper's I_Q (MODEL.md)
+        warnings.simplefilter("ignore", ctjax.ParamsWarning)  # the paper's I_Q (docs/conventions.md)
         return ctjax.Params.paper(**kw)
 
 

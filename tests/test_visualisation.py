@@ -1,6 +1,6 @@
 """Drawing, animation, workspace and singularity maps.
 
-Checks compare with something independent of the code under test: the MODEL.md
+Checks compare with something independent of the code under test: the docs/conventions.md
 closed-form home pose and joint formulas, the triangle inequality on each leg's
 chain (an exact reach bound), a finite-difference J_p, the frame count a given fps
 implies, and the files read back (PIL) rather than just produced.
@@ -40,7 +40,7 @@ from ctjax.workspace import (  # noqa: E402
 
 GEOM_TOL = 1e-12   # m: drawn coordinates are copies of computed ones (round-off only)
 CLOSE_TOL = 1e-9   # m: loop closure of a converged solve (ctjax ACCEPT_TOL)
-HOME_TOL = 1e-9    # m, rad: Newton solution vs the MODEL.md closed form
+HOME_TOL = 1e-9    # m, rad: Newton solution vs the docs/conventions.md closed form
 FD_COND_TOL = 1e-5  # relative: central differences of J_p, step 1e-6 (error ~1e-10)
 GAMMA = (0.0, 2 * math.pi / 3, -2 * math.pi / 3)
 XA_TILTED = (0.2, -0.1, 0.15, 0.31, 0.37, 0.43)  # a pose away from home, inside the limits
@@ -66,7 +66,7 @@ def ry(a):
 
 
 def model_home(p, b=0.35):
-    """MODEL.md 'Home pose', written out independently of ctjax.geometry."""
+    """docs/conventions.md, 'Home pose', written out independently of ctjax.geometry."""
     au = math.acos((b - float(p.r_Q)) / float(p.l_u))
     ad = math.acos((b - float(p.r_o)) / float(p.l_d))
     yP = float(p.h_s + p.h_r) + float(p.l_d) * math.sin(ad)
@@ -241,7 +241,7 @@ def _leg_gaps(p, pts, rpy):
                    [0, 0, 1]])
     rx = np.array([[1, 0, 0], [0, math.cos(psi), -math.sin(psi)],
                    [0, math.sin(psi), math.cos(psi)]])
-    R = rz @ ry(theta) @ rx  # MODEL.md: Rz(phi) Ry(theta) Rx(psi)
+    R = rz @ ry(theta) @ rx  # docs/conventions.md: Rz(phi) Ry(theta) Rx(psi)
     ref = model_home(p)
     c_local = ref["C"] - [0, ref["yQ"], 0]
     C = pts[:, None, :] + (c_local @ R.T)[None]

@@ -1,7 +1,7 @@
 """Animate a motion from a CSV that ctjax wrote (GIF, or MP4 where ffmpeg exists).
 
 The CSV needs a column t (s, increasing) and either all 24 coordinates (xQ .. ad3,
-beta1 .. b3, MODEL.md names; e.g. `ctjax inverse-dynamics` output) or the 6 actuators
+beta1 .. b3, names of docs/conventions.md; e.g. `ctjax inverse-dynamics` output) or the 6 actuators
 beta1..3, b1..3 (rad, m; e.g. a simulation or an optimised trajectory), in which case
 forward kinematics is solved row by row, warm-started, from the home pose.  When the
 efforts T1..3 (N m) and F1..3 (N) are present they are drawn as strip charts beside

@@ -1,6 +1,6 @@
 """Draw the robot in 3D at given actuator values (a PNG).
 
-The passive coordinates come from forward kinematics, continued from the MODEL.md
+The passive coordinates come from forward kinematics, continued from the docs/conventions.md
 home pose (beta = 0, every b equal to the mean of the given b) along a straight
 line in actuator space, so the drawing shows the home working mode.  World frame,
 y up (drawn vertical), m and rad.  A configuration that does not assemble is an

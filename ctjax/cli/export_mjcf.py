@@ -1,6 +1,6 @@
 """Write the robot as a MuJoCo model (MJCF XML) for simulation or the MuJoCo viewer.
 
-The model has the same 24 coordinates as ctjax (joint names xQ .. b3 of MODEL.md), six
+The model has the same 24 coordinates as ctjax (joint names xQ .. b3 of docs/conventions.md), six
 `connect` equalities for the spherical joints, a motor on each active joint
 (T1..T3 in N m about the beta axes, F1..F3 in N along the rails), gravity along -y and
 a keyframe `home` (b = 0.35 m, beta = 0) at which the loops close.  MuJoCo refuses

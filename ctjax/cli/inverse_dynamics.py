@@ -3,11 +3,11 @@
 Input columns (by header name, SI units): t, beta1..3, b1..3 (rad, m), their rates
 dbeta1..3, db1..3 and accelerations ddbeta1..3, ddb1..3.  Output columns: t, the
 efforts T1..3 (N m, about the beta axes) and F1..3 (N, along the rails), the 18
-passive coordinates (xQ .. ad3, MODEL.md names), the 18 spherical-joint reactions
+passive coordinates (xQ .. ad3, names of docs/conventions.md), the 18 spherical-joint reactions
 lam1..lam18 (N, world axes, the sign of the paper's Eq. 30), and last the input's
 actuator positions beta1..3, b1..3 (so that the file alone describes the motion).
 
-Forward kinematics starts at the MODEL.md home pose at the mean of the first row's b
+Forward kinematics starts at the home pose (docs/conventions.md) at the mean of the first row's b
 values, walks to the first row in actuator space, then follows the rows warm-started.
 `ctjax paper-path` writes the paper's Eq. 41/42 motions in this input format.
 

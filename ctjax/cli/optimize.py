@@ -1,6 +1,6 @@
 """Minimum-effort motion to a goal pose of the platform Q.
 
-Starts at rest at the MODEL.md home pose (b = --b-start m, beta = 0) and reaches, at
+Starts at rest at the home pose (docs/conventions.md) (b = --b-start m, beta = 0) and reaches, at
 --horizon s and at rest, the pose of Q shifted by --goal DX DY DZ (m, world axes, y up)
 from home with Euler angles --orientation PSI THETA PHI (rad), minimising the integral of
 T1^2 + T2^2 + T3^2 + 0.01 (F1^2 + F2^2 + F3^2) (N m, N) with efforts piecewise linear on

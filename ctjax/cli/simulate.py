@@ -7,14 +7,14 @@ rails), linearly interpolated between rows; the simulation starts at the first r
 and runs to the last row's (when dt does not divide the span, the last step passes it
 by less than dt, with the efforts held at the last row's values).  S0.json gives the
 initial actuator state as keys beta1..3, b1..3 (rad, m) and dbeta1..3, db1..3 (rad/s,
-m/s); absent keys default to rest at the MODEL.md home pose with b = 0.35 m.
+m/s); absent keys default to rest at the home pose (docs/conventions.md) with b = 0.35 m.
 Integration: fixed-step RK4, the passive coordinates closed by forward kinematics at
 every stage; --dynamics reference runs the paper's formulation as written instead of
 ctjax.fast (the same results to round-off, about 6 times slower: 2.6 ms against 0.42 ms
 per RK4 step).
 
 S.csv has t, the actuator positions and velocities (beta1..b3, dbeta1..db3), the 18
-passive coordinates (xQ..ad3, MODEL.md names) and a status column.  A run that fails
+passive coordinates (xQ..ad3, names of docs/conventions.md) and a status column.  A run that fails
 (singular configuration, kinematics not converged, non-finite state) keeps every row
 up to the failure: those rows say "ok" and the last one names the reason; the command
 then prints the reason and the time and exits with status 1 (the file is still
@@ -51,7 +51,7 @@ HELP = ("forward-dynamics simulation from tabulated efforts (CSV in, CSV out), o
 EFFORT_NAMES = ("T1", "T2", "T3", "F1", "F2", "F3")
 RATE_NAMES = tuple("d" + n for n in ACTIVE_NAMES)
 STATE_NAMES = (*ACTIVE_NAMES, *RATE_NAMES)
-DEFAULT_B = 0.35  # m: home pose of MODEL.md
+DEFAULT_B = 0.35  # m: home pose of docs/conventions.md
 # float64 values kept per step: t, state (12), passive coordinates (18), residual, valid
 BYTES_PER_STEP = 8 * (1 + 12 + 18 + 2)
 PAPER_FILES = ("fig10_link_angles.csv", "fig11_planes.csv", "fig12_efforts.csv", "summary.json")

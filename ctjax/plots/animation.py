@@ -92,7 +92,7 @@ def animate_motion(
 
     Args:
       t: times (T,), s, strictly increasing.
-      q: closed configurations (T, 24), world frame (MODEL.md order).
+      q: closed configurations (T, 24), world frame (order of docs/conventions.md).
       efforts: optional (T, 6) ``[T1, T2, T3, F1, F2, F3]`` (N m, N), drawn as strip
         charts with a cursor at the frame time.
       cond: optional cond(J_p) (T,), drawn on a log scale (the singularity map along

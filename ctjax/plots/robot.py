@@ -4,7 +4,7 @@ Every coordinate handed to matplotlib comes from :func:`robot_geometry`, which b
 it from :func:`ctjax.joint_points` and :func:`ctjax.body_poses` only (world frame,
 m).  Tests read the artists back (``gid`` = part name) and compare.
 
-Matplotlib's 3D axes have their third axis vertical; MODEL.md has **y up**.  The
+Matplotlib's 3D axes have their third axis vertical; docs/conventions.md has **y up**.  The
 world point ``(x, y, z)`` is drawn at plot coordinates ``(z, x, y)`` — a cyclic
 permutation, i.e. a proper rotation, so the picture is not mirrored — with the axes
 labelled by their world names and equal scaling on all three.
@@ -98,7 +98,7 @@ def robot_geometry(params: Params, q: np.ndarray) -> RobotGeometry:
     centre_P = q[6:9]
     b_end = max(float(params.b_max), float(np.max(q[21:24])))
     for i in range(3):
-        axis = R[5 + i][:, 2]  # SA_i frame z axis = the rail direction (MODEL.md body table)
+        axis = R[5 + i][:, 2]  # SA_i frame z axis = the rail direction (body table of docs/conventions.md)
         n = str(i + 1)
         lines["base_post_" + n] = np.vstack([base[i], jp["A"][i]])
         lines["platform_post_" + n] = np.vstack([plat[i], jp["C"][i]])
