@@ -11,6 +11,16 @@ keyframe ``home`` at the docs/conventions.md home pose (b = 0.35 m, beta = 0).  
 ctjax's coordinate names (``xQ`` … ``b3``), so ``qpos`` maps to ctjax's ``q`` by name
 (:func:`to_mujoco_qpos` / :func:`from_mujoco_qpos`).
 
+The MuJoCo world is z up, as its viewer and renderer assume: the whole robot hangs from one
+jointless body, :data:`ROOT_BODY`, that is ctjax's y-up world frame turned +90° about x
+(ctjax's +y is MuJoCo's +z, gravity ``0 0 −g``).  Every joint is expressed in that frame, so
+``qpos`` is ctjax's ``q`` and joint-space quantities (efforts, mass matrix, constraint
+Jacobians in joint coordinates) need no change; world positions come back through
+:func:`to_ctjax_frame`.  For viewing only, the model has a floor just below the base (no
+contacts), two lights, a camera :data:`CAMERA` framing the robot at ``home``, a
+``<statistic>`` that centres the free camera on it, and a material per body kind
+(:data:`MATERIALS`).
+
 MuJoCo refuses, at compile time, inertias that violate the triangle inequality of
 principal moments or have a zero principal moment.  The paper's ``I_Q`` does the
 former and the links, revolute actuators and carriages the latter, so
@@ -37,12 +47,28 @@ from ctjax.robot import ACTIVE_NAMES, COORD_NAMES, LEG_ANGLES
 __all__ = [
     "MIN_MOMENT", "adjust_inertia", "adjusted_params", "build_mjcf", "load_model",
     "to_mujoco_qpos", "from_mujoco_qpos", "closure_residual", "TrackingResult",
-    "track_path", "closed_loop_inertia",
+    "track_path", "closed_loop_inertia", "to_ctjax_frame", "ROOT_BODY", "CAMERA",
 ]
 
 _MAX_OMEGA_DT = 0.6  # measured: omega dt = 0.5 is stable, 0.8 diverges (RK4, held efforts)
 MIN_MOMENT = 1e-9  # kg m²: zero principal moments are raised to this (MuJoCo needs > 0)
 _INERTIA_NAMES = tuple(dict.fromkeys(b.inertia for b in robot.BODIES))
+# The exported world is z up (MuJoCo's viewer, renderer and free camera assume it).  The jointless
+# body ROOT_BODY is ctjax's world frame (docs/conventions.md, y up) turned +90 deg about x: a
+# ctjax vector (x, y, z) is MuJoCo's (x, -z, y), ctjax's +y is MuJoCo's +z.  All 24 joints are
+# expressed in it, so qpos is ctjax's q; world positions come back through to_ctjax_frame alone.
+ROOT_BODY = "ctjax_world"
+ROOT_QUAT = np.array([math.cos(math.pi / 4), math.sin(math.pi / 4), 0.0, 0.0])
+CAMERA = "front"
+MATERIALS = {  # rgba per body kind
+    "base": (0.25, 0.25, 0.28, 1.0),
+    "plane": (0.55, 0.6, 0.7, 1.0),        # middle plane P (plate BA)
+    "actuator": (0.85, 0.4, 0.1, 1.0),     # revolute actuators RA (beta_i)
+    "carriage": (0.95, 0.7, 0.15, 1.0),    # prismatic actuators SA (b_i)
+    "link": (0.72, 0.74, 0.78, 1.0),       # links Lu, Ld
+    "platform": (0.15, 0.4, 0.8, 0.9),     # moving platform Q
+    "site": (0.85, 0.15, 0.15, 1.0),       # spherical-joint points
+}
 
 
 # ------------------------------------------------------------------ inertias
@@ -92,7 +118,7 @@ def _quat(R: np.ndarray) -> np.ndarray:
 
 def _v(x) -> str:
     # repr round-trips a float64 exactly, so MuJoCo reads the very numbers we mean.
-    return " ".join(repr(float(v)) for v in np.ravel(x))
+    return " ".join(repr(float(v) + 0.0) for v in np.ravel(x))  # + 0.0: no "-0.0"
 
 
 # ---------------------------------------------------------------------- MJCF
@@ -137,22 +163,54 @@ def build_mjcf(
             f'<joint name="psi{suffix}" type="hinge" axis="1 0 0"/>',
         ])
 
+    scene = _scene(params, home_b)
     lines = [
         '<mujoco model="ct3rprs">',
-        '  <!-- CT-3RPRS parallel robot, written by ctjax (conventions of docs/conventions.md: '
-        'y up, SI units). Inertias adjusted for MuJoCo: see ctjax.bridges.mujoco_bridge. -->',
+        '  <!-- CT-3RPRS parallel robot, written by ctjax. MuJoCo world z up; the body '
+        f'"{ROOT_BODY}" is ctjax\'s world frame (docs/conventions.md: y up, SI units), rotated '
+        '+90 deg about x, and carries the whole robot, so joints (xQ .. b3) are ctjax\'s coordinates. '
+        'Inertias adjusted for MuJoCo: see ctjax.bridges.mujoco_bridge. -->',
         '  <compiler angle="radian" inertiafromgeom="false" autolimits="true"/>',
-        f'  <option timestep="{_v(timestep)}" gravity="0 {_v(-p["g"])} 0" '
+        f'  <option timestep="{_v(timestep)}" gravity="0 0 {_v(-p["g"])}" '
         f'integrator={quoteattr(integrator)} solver="Newton" tolerance="{_v(tolerance)}" '
         f'iterations="{int(iterations)}" ls_tolerance="1e-12"/>',
-        '  <visual><global azimuth="120" elevation="-20"/></visual>',
+        '  <visual><global azimuth="150" elevation="-20" offwidth="1280" offheight="960"/>'
+        '<headlight ambient="0.3 0.3 0.3" diffuse="0.4 0.4 0.4" specular="0.1 0.1 0.1"/>'
+        '<quality shadowsize="4096"/></visual>',
+        f'  <statistic center="{_v(scene.center)}" extent="{_v(scene.extent)}" '
+        f'meansize="0.02"/>',
+        '  <asset>',
+        '    <texture name="grid" type="2d" builtin="checker" width="512" height="512" '
+        'rgb1="0.85 0.86 0.88" rgb2="0.75 0.76 0.79" mark="edge" markrgb="0.6 0.6 0.65"/>',
+        '    <texture name="sky" type="skybox" builtin="gradient" width="512" height="512" '
+        'rgb1="0.95 0.96 0.98" rgb2="0.7 0.75 0.82"/>',
+        '    <material name="floor" texture="grid" texrepeat="8 8"/>',
+    ]
+    lines += [f'    <material name="{k}" rgba="{_v(c)}"/>' for k, c in MATERIALS.items()]
+    lines += [
+        '  </asset>',
         '  <default><joint damping="0" armature="0" limited="false"/>'
-        '<geom contype="0" conaffinity="0" density="0" rgba="0.6 0.65 0.75 1"/>'
-        '<site size="0.008" rgba="0.9 0.3 0.2 1"/></default>',
+        '<geom contype="0" conaffinity="0" density="0" material="link"/>'
+        '<site size="0.008" material="site"/></default>',
         '  <worldbody>',
-        '    <light pos="0 2 1" dir="0 -1 -0.5" directional="true"/>',
+        # No contacts (contype = conaffinity = 0): the floor, lights and camera change nothing
+        # of the dynamics.
+        f'    <geom name="floor" type="plane" pos="0 0 {_v(scene.floor)}" '
+        f'size="{_v(2 * scene.extent)} {_v(2 * scene.extent)} 0.05" material="floor"/>',
+        f'    <light name="key" pos="{_v(scene.center + [0.5, -0.8, 2.5])}" '
+        f'dir="{_v(-np.array([0.5, -0.8, 2.5]))}" directional="true" castshadow="true" '
+        'diffuse="0.6 0.6 0.6"/>',
+        f'    <light name="fill" pos="{_v(scene.center + [-1.5, 1.0, 1.5])}" '
+        f'dir="{_v(-np.array([-1.5, 1.0, 1.5]))}" directional="true" castshadow="false" '
+        'diffuse="0.3 0.3 0.3"/>',
+        f'    <camera name="{CAMERA}" pos="{_v(scene.camera_pos)}" xyaxes="{_v(scene.camera_xyaxes)}" '
+        'fovy="40"/>',
+        f'    <body name="{ROOT_BODY}" quat="{_v(ROOT_QUAT)}">',
+    ]
+    root = len(lines)
+    lines += [
         f'    <geom name="base" type="cylinder" size="{_v(p["r_o"] + 0.03)} 0.005" '
-        'zaxis="0 1 0" rgba="0.3 0.3 0.3 1"/>',
+        'zaxis="0 1 0" material="base"/>',
     ]
     for i, gamma in enumerate(LEG_ANGLES, start=1):
         A = rotation("y", gamma) @ _point(p, "A")
@@ -163,7 +221,7 @@ def build_mjcf(
         '      ' + free_joints("Q"),
         '      ' + _inertials(p, "Q", None, min_moment),
         f'      <geom type="cylinder" size="{_v(p["r_Q"])} 0.005" zaxis="0 1 0" '
-        'rgba="0.2 0.5 0.8 0.8"/>',
+        'material="platform"/>',
     ]
     for i, gamma in enumerate(LEG_ANGLES, start=1):
         C = rotation("y", gamma) @ _point(p, "C")
@@ -174,7 +232,7 @@ def build_mjcf(
         f'    <body name="{_body_name("P")}">',
         '      ' + free_joints("P"),
         '      ' + _inertials(p, "P", None, min_moment),
-        f'      <geom type="cylinder" size="{_v(p["r_p"])} 0.005" zaxis="0 1 0"/>',
+        f'      <geom type="cylinder" size="{_v(p["r_p"])} 0.005" zaxis="0 1 0" material="plane"/>',
     ]
     for i, gamma in enumerate(LEG_ANGLES, start=1):
         Ry = rotation("y", gamma)
@@ -188,11 +246,11 @@ def build_mjcf(
             f'quat="{_v(_quat(Ry))}">',
             f'        <joint name="beta{i}" type="hinge" axis="0 0 1"/>',
             '        ' + _inertials(p, "RA", i, mm),
-            '        <geom type="cylinder" size="0.012 0.01" rgba="0.8 0.6 0.2 1"/>',
+            '        <geom type="cylinder" size="0.012 0.01" material="actuator"/>',
             f'        <body name="{_body_name("SA", i)}" pos="0 0 {_v(-p["r_p"])}">',
             f'          <joint name="b{i}" type="slide" axis="0 0 1"/>',
             '          ' + _inertials(p, "SA", i, mm),
-            f'          <geom type="box" size="0.015 {_v(h_r)} 0.015" rgba="0.8 0.6 0.2 1"/>',
+            f'          <geom type="box" size="0.015 {_v(h_r)} 0.015" material="carriage"/>',
             # Upper hinge Rz(-π/2) Tx(-h_r) Rx(-π/2), lower Rz(+π/2) Tx(-h_r) Rx(-π/2) (Eq. 4).
             f'          <body name="{_body_name("Lu", i)}" pos="{pos_u}" quat="{quat_u}">',
             f'            <joint name="au{i}" type="hinge" axis="0 0 1"/>',
@@ -209,6 +267,8 @@ def build_mjcf(
             '        </body>',
             '      </body>',
         ]
+    lines += ['    </body>']
+    lines[root:] = ['  ' + line for line in lines[root:]]  # the robot inside the root body
     lines += ['    </body>', '  </worldbody>', '  <equality>']
     sr, si = _v(solref), _v(solimp)
     for k, other in _CLOSURE_SITES:  # the order of ctjax.robot.CLOSURES (Eq. 9)
@@ -222,6 +282,34 @@ def build_mjcf(
     lines.append(f'    <key name="home" qpos="{_v(q_home[_mj_perm()])}"/>')
     lines += ['  </keyframe>', '</mujoco>', '']
     return "\n".join(lines)
+
+
+class _Scene(NamedTuple):
+    center: np.ndarray         # (3,) MuJoCo world, m: middle of the robot at home
+    extent: float              # m: MuJoCo's <statistic extent>, 1/1.5 of the free camera's distance
+    floor: float               # m: world z of the floor, just below the base
+    camera_pos: np.ndarray     # (3,) m
+    camera_xyaxes: np.ndarray  # (6,) the camera's x and y axes (it looks along its -z)
+
+
+def _scene(params: Params, home_b: float) -> _Scene:
+    """Where the floor, the free camera's centre and the fixed camera go (MuJoCo world, z up)."""
+    q = np.asarray(home_configuration(params, home_b), float)
+    height = q[COORD_NAMES.index("yQ")]
+    radius = max(float(params.r_o) + 0.03, float(params.r_p) + home_b + float(params.h_r))
+    center = np.array([0.0, 0.0, 0.5 * height])
+    half = 0.5 * math.hypot(height, 2.0 * radius)
+    azimuth, elevation, fovy = math.radians(-30.0), math.radians(20.0), math.radians(40.0)
+    back = np.array([math.cos(elevation) * math.cos(azimuth), math.cos(elevation) * math.sin(azimuth),
+                     math.sin(elevation)])
+    distance = 1.15 * half / math.tan(0.5 * fovy)  # the robot's bounding sphere fills 87 % of the view
+    x = np.cross(-back, [0.0, 0.0, 1.0])
+    x /= np.linalg.norm(x)
+    y = np.cross(x, -back)
+    # MuJoCo's default free camera looks at <statistic center> from 1.5 extent (<visual global>
+    # sets the same azimuth and elevation as the fixed camera: looking along azimuth 150 deg,
+    # between legs 1 and 2, leg 3 behind).
+    return _Scene(center, distance / 1.5, -0.01, center + back * distance, np.concatenate([x, y]))
 
 
 # (closure key, point site) of the six closures, order of ctjax.robot.CLOSURES: ("d1", "A1"), …
@@ -296,13 +384,25 @@ def from_mujoco_qpos(model, qpos) -> np.ndarray:
     return np.asarray(qpos, float)[_qpos_index(model)]
 
 
+def to_ctjax_frame(model, data, x, *, point: bool = True) -> np.ndarray:
+    """MuJoCo world coordinates ``x`` (..., 3) → ctjax's world frame (docs/conventions.md, y up).
+
+    ``point=False`` for a difference of points (or any free vector): rotated, not shifted.
+    Needs ``data``'s kinematics to be current (``mj_kinematics`` or a step).
+    """
+    b = model.body(ROOT_BODY).id
+    R = data.xmat[b].reshape(3, 3)  # columns: ctjax's axes in MuJoCo's world
+    x = np.asarray(x, float)
+    return (x - data.xpos[b] if point else x) @ R
+
+
 def closure_residual(model, data) -> np.ndarray:
-    """``tip − point`` of the six closures (18,), m, world, docs/conventions.md order; needs the
-    site positions of ``data`` to be current (``mj_kinematics`` or a step)."""
-    out = []
-    for k, other in _CLOSURE_SITES:
-        out.append(data.site(f"tip_{k}").xpos - data.site(other).xpos)
-    return np.concatenate(out)
+    """``tip − point`` of the six closures (18,), m, ctjax's world frame, docs/conventions.md
+    order; needs the site positions of ``data`` to be current (``mj_kinematics`` or a step)."""
+    tips = [model.site(f"tip_{k}").id for k, _ in _CLOSURE_SITES]
+    pts = [model.site(n).id for _, n in _CLOSURE_SITES]
+    diff = data.site_xpos[tips] - data.site_xpos[pts]
+    return to_ctjax_frame(model, data, diff, point=False).ravel()
 
 
 # ------------------------------------------------------------- simulation
@@ -418,7 +518,8 @@ def track_path(
         if k % record_every == 0:
             r = k // record_every
             eff[r], err[r] = u, x - xa_ref[k]
-            clo[r] = np.abs(d.site_xpos[tip_ids] - d.site_xpos[pt_ids]).max()
+            clo[r] = np.abs(to_ctjax_frame(m, d, d.site_xpos[tip_ids] - d.site_xpos[pt_ids],
+                                           point=False)).max()
             if not np.isfinite(u).all() or any(d.warning[w].number for w in bad):
                 raise RuntimeError(f"MuJoCo run diverged at t = {t_grid[k]:.6g} s")
         mujoco.mj_step(m, d)
