@@ -214,6 +214,54 @@ def test_mjcf_loads_and_closes_at_home(case):
     assert np.abs(d.efc_pos[:18]).max() < GEOM_TOL
 
 
+def test_mjcf_world_is_z_up_at_home(case):
+    """At ``home`` MuJoCo's world is z up: gravity along -z, the platform above the base (at
+    ctjax's height yQ), the loops closed, the floor below every part, and both the fixed
+    camera and the default free camera see every body."""
+    _, params, _ = case
+    m = mjb.load_model(params)
+    d = mujoco.MjData(m)
+    mujoco.mj_resetDataKeyframe(m, d, m.key("home").id)
+    mujoco.mj_forward(m, d)
+    g = float(params.g)
+    assert np.array_equal(m.opt.gravity, [0.0, 0.0, -g])
+    q_home = np.asarray(ctjax.home_configuration(params, 0.35))
+    y_Q = q_home[ctjax.COORD_NAMES.index("yQ")]
+    base = d.geom_xpos[m.geom("base").id]
+    Q = d.xpos[m.body("Q").id]
+    assert y_Q > 0.1 and Q[2] - base[2] > 0.1
+    # ctjax's +y is MuJoCo's +z, so Q sits at world z = yQ over the base's centre (the origin).
+    assert np.abs(Q - [0.0, 0.0, y_Q]).max() < GEOM_TOL and np.abs(base).max() == 0.0
+    xyz_Q = q_home[[ctjax.COORD_NAMES.index(n) for n in ("xQ", "yQ", "zQ")]]
+    assert np.abs(mjb.to_ctjax_frame(m, d, Q) - xyz_Q).max() < GEOM_TOL
+    # The platform's own up axis (ctjax's +y in Q's frame: its second column) is world +z.
+    assert np.abs(d.xmat[m.body("Q").id].reshape(3, 3)[:, 1] - [0.0, 0.0, 1.0]).max() < GEOM_TOL
+    assert np.abs(mjb.closure_residual(m, d)).max() < GEOM_TOL
+    # Floor below every part: the lowest corner of each geom's bounding box (geom_aabb, in the
+    # geom's frame), and every site.
+    floor = m.geom("floor").id
+    parts = [k for k in range(m.ngeom) if k != floor]
+    R = d.geom_xmat[parts].reshape(-1, 3, 3)
+    centre_z = d.geom_xpos[parts, 2] + np.einsum("kj,kj->k", R[:, 2], m.geom_aabb[parts, :3])
+    lowest = centre_z - np.einsum("kj,kj->k", np.abs(R[:, 2]), m.geom_aabb[parts, 3:])
+    assert d.geom_xpos[floor, 2] < min(lowest.min(), d.site_xpos[:, 2].min())
+    # Every body in front of each camera and inside its vertical field of view (the narrower one).
+    opt, scn, cam = mujoco.MjvOption(), mujoco.MjvScene(m, 1000), mujoco.MjvCamera()
+    mujoco.mjv_defaultFreeCamera(m, cam)
+    for fixed in (False, True):
+        if fixed:
+            cam.type, cam.fixedcamid = mujoco.mjtCamera.mjCAMERA_FIXED, m.camera(mjb.CAMERA).id
+        mujoco.mjv_updateScene(m, d, opt, None, cam, mujoco.mjtCatBit.mjCAT_ALL, scn)
+        c = scn.camera[0]
+        fwd, up = np.asarray(c.forward), np.asarray(c.up)
+        right = np.cross(fwd, up)
+        rel = d.xpos[1:] - np.asarray(c.pos)
+        depth = rel @ fwd
+        half = c.frustum_top / c.frustum_near  # tan of the half field of view
+        assert (depth > 0).all() and (np.abs(rel @ up) < half * depth).all(), fixed
+        assert (np.abs(rel @ right) < half * depth).all(), fixed
+
+
 def test_mjcf_mass_matrix_matches_adjusted_ctjax(case):
     """MuJoCo's tree mass matrix equals ctjax's on the adjusted inertias."""
     _, params, _ = case
