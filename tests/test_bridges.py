@@ -216,8 +216,8 @@ def test_mjcf_loads_and_closes_at_home(case):
 
 def test_mjcf_world_is_z_up_at_home(case):
     """At ``home`` MuJoCo's world is z up: gravity along -z, the platform above the base (at
-    ctjax's height yQ), the loops closed, the floor below every part, and both the fixed
-    camera and the default free camera see every body."""
+    ctjax's height yQ), the loops closed, a fresh MjData already there, the floor below every
+    part, and both the fixed camera and the default free camera see every body."""
     _, params, _ = case
     m = mjb.load_model(params)
     d = mujoco.MjData(m)
@@ -237,6 +237,8 @@ def test_mjcf_world_is_z_up_at_home(case):
     # The platform's own up axis (ctjax's +y in Q's frame: its second column) is world +z.
     assert np.abs(d.xmat[m.body("Q").id].reshape(3, 3)[:, 1] - [0.0, 0.0, 1.0]).max() < GEOM_TOL
     assert np.abs(mjb.closure_residual(m, d)).max() < GEOM_TOL
+    # A fresh MjData (what the viewer opens) starts at home: qpos0, the joints' ref.
+    assert np.abs(mjb.from_mujoco_qpos(m, mujoco.MjData(m).qpos) - q_home).max() < GEOM_TOL
     # Floor below every part: the lowest corner of each geom's bounding box (geom_aabb, in the
     # geom's frame), and every site.
     floor = m.geom("floor").id

@@ -151,17 +151,28 @@ def build_mjcf(
     if solref is None:
         solref = (2.0 * timestep, 1.0)
     h_r = float(p["h_r"])
+    q_home = np.asarray(home_configuration(params, home_b), float)
+    home = dict(zip(COORD_NAMES, q_home.tolist(), strict=True))
+    # MuJoCo starts a fresh MjData (and its viewer) at qpos0 = each joint's ``ref``, the
+    # configuration the XML poses describe.  So the XML poses are those at home: each
+    # one-joint body's pose is its pose at q = ref (its joint displacement is q − ref), and Q
+    # and P stand at their home positions.  MuJoCo composes Q's and P's hinges as
+    # R_xml Rz(Δphi) Ry(Δtheta) Rx(Δpsi), which is Eq. 2 only with R_xml = I and ref = 0, so
+    # their angles start at 0 (the home angles of a robot with three equal legs).
 
     def free_joints(suffix: str) -> str:
         # Slides first, then hinges z, y, x: MuJoCo applies a body's joints in order.
         return "".join([
-            f'<joint name="x{suffix}" type="slide" axis="1 0 0"/>',
-            f'<joint name="y{suffix}" type="slide" axis="0 1 0"/>',
-            f'<joint name="z{suffix}" type="slide" axis="0 0 1"/>',
+            f'<joint name="x{suffix}" type="slide" axis="1 0 0" ref="{_v(home["x" + suffix])}"/>',
+            f'<joint name="y{suffix}" type="slide" axis="0 1 0" ref="{_v(home["y" + suffix])}"/>',
+            f'<joint name="z{suffix}" type="slide" axis="0 0 1" ref="{_v(home["z" + suffix])}"/>',
             f'<joint name="phi{suffix}" type="hinge" axis="0 0 1"/>',
             f'<joint name="theta{suffix}" type="hinge" axis="0 1 0"/>',
             f'<joint name="psi{suffix}" type="hinge" axis="1 0 0"/>',
         ])
+
+    def home_pos(suffix: str) -> str:
+        return _v([home[c + suffix] for c in ("x", "y", "z")])
 
     scene = _scene(params, home_b)
     lines = [
@@ -217,7 +228,7 @@ def build_mjcf(
         lines.append(f'    <site name="A{i}" pos="{_v(A)}"/>')
     # Platform Q.
     lines += [
-        f'    <body name="{_body_name("Q")}">',
+        f'    <body name="{_body_name("Q")}" pos="{home_pos("Q")}">',
         '      ' + free_joints("Q"),
         '      ' + _inertials(p, "Q", None, min_moment),
         f'      <geom type="cylinder" size="{_v(p["r_Q"])} 0.005" zaxis="0 1 0" '
@@ -229,7 +240,7 @@ def build_mjcf(
     lines.append('    </body>')
     # Middle plane P with plate BA and the three legs.
     lines += [
-        f'    <body name="{_body_name("P")}">',
+        f'    <body name="{_body_name("P")}" pos="{home_pos("P")}">',
         '      ' + free_joints("P"),
         '      ' + _inertials(p, "P", None, min_moment),
         f'      <geom type="cylinder" size="{_v(p["r_p"])} 0.005" zaxis="0 1 0" material="plane"/>',
@@ -239,27 +250,28 @@ def build_mjcf(
         Ru, Rd = rotation("z", -math.pi / 2), rotation("z", math.pi / 2)
         Rx = rotation("x", -math.pi / 2)
         mm = min_moment
-        pos_u, quat_u = _v(Ru @ [-h_r, 0, 0]), _v(_quat(Ru @ Rx))
-        pos_d, quat_d = _v(Rd @ [-h_r, 0, 0]), _v(_quat(Rd @ Rx))
+        beta, b, au, ad = (home[f"{c}{i}"] for c in ("beta", "b", "au", "ad"))
+        pos_u, quat_u = _v(Ru @ [-h_r, 0, 0]), _v(_quat(Ru @ Rx @ rotation("z", au)))
+        pos_d, quat_d = _v(Rd @ [-h_r, 0, 0]), _v(_quat(Rd @ Rx @ rotation("z", ad)))
         lines += [
             f'      <body name="{_body_name("RA", i)}" pos="{_v(Ry @ [0, 0, p["r_p"]])}" '
-            f'quat="{_v(_quat(Ry))}">',
-            f'        <joint name="beta{i}" type="hinge" axis="0 0 1"/>',
+            f'quat="{_v(_quat(Ry @ rotation("z", beta)))}">',
+            f'        <joint name="beta{i}" type="hinge" axis="0 0 1" ref="{_v(beta)}"/>',
             '        ' + _inertials(p, "RA", i, mm),
             '        <geom type="cylinder" size="0.012 0.01" material="actuator"/>',
-            f'        <body name="{_body_name("SA", i)}" pos="0 0 {_v(-p["r_p"])}">',
-            f'          <joint name="b{i}" type="slide" axis="0 0 1"/>',
+            f'        <body name="{_body_name("SA", i)}" pos="0 0 {_v(b - p["r_p"])}">',
+            f'          <joint name="b{i}" type="slide" axis="0 0 1" ref="{_v(b)}"/>',
             '          ' + _inertials(p, "SA", i, mm),
             f'          <geom type="box" size="0.015 {_v(h_r)} 0.015" material="carriage"/>',
             # Upper hinge Rz(-π/2) Tx(-h_r) Rx(-π/2), lower Rz(+π/2) Tx(-h_r) Rx(-π/2) (Eq. 4).
             f'          <body name="{_body_name("Lu", i)}" pos="{pos_u}" quat="{quat_u}">',
-            f'            <joint name="au{i}" type="hinge" axis="0 0 1"/>',
+            f'            <joint name="au{i}" type="hinge" axis="0 0 1" ref="{_v(au)}"/>',
             '            ' + _inertials(p, "Lu", i, mm),
             f'            <geom type="capsule" fromto="0 0 0 0 {_v(p["l_u"])} 0" size="0.008"/>',
             f'            <site name="tip_u{i}" pos="0 {_v(p["l_u"])} 0"/>',
             '          </body>',
             f'          <body name="{_body_name("Ld", i)}" pos="{pos_d}" quat="{quat_d}">',
-            f'            <joint name="ad{i}" type="hinge" axis="0 0 1"/>',
+            f'            <joint name="ad{i}" type="hinge" axis="0 0 1" ref="{_v(ad)}"/>',
             '            ' + _inertials(p, "Ld", i, mm),
             f'            <geom type="capsule" fromto="0 0 0 0 {_v(p["l_d"])} 0" size="0.008"/>',
             f'            <site name="tip_d{i}" pos="0 {_v(p["l_d"])} 0"/>',
@@ -278,7 +290,6 @@ def build_mjcf(
     for name, joint in zip(("T1", "T2", "T3", "F1", "F2", "F3"), ACTIVE_NAMES, strict=True):
         lines.append(f'    <motor name="{name}" joint="{joint}" gear="1"/>')
     lines += ['  </actuator>', '  <keyframe>']
-    q_home = np.asarray(home_configuration(params, home_b))
     lines.append(f'    <key name="home" qpos="{_v(q_home[_mj_perm()])}"/>')
     lines += ['  </keyframe>', '</mujoco>', '']
     return "\n".join(lines)
