@@ -16,7 +16,8 @@ jointless body, :data:`ROOT_BODY`, that is ctjax's y-up world frame turned +90°
 (ctjax's +y is MuJoCo's +z, gravity ``0 0 −g``).  Every joint is expressed in that frame, so
 ``qpos`` is ctjax's ``q`` and joint-space quantities (efforts, mass matrix, constraint
 Jacobians in joint coordinates) need no change; world positions come back through
-:func:`to_ctjax_frame`.  For viewing only, the model has a floor just below the base (no
+:func:`to_ctjax_frame`.  The XML poses are those at ``home`` (joint ``ref``), so a fresh ``MjData``
+(and MuJoCo's viewer) starts there.  For viewing only, the model has a floor just below the base (no
 contacts), two lights, a camera :data:`CAMERA` framing the robot at ``home``, a
 ``<statistic>`` that centres the free camera on it, and a material per body kind
 (:data:`MATERIALS`).
