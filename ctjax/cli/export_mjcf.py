@@ -2,8 +2,10 @@
 
 The model has the same 24 coordinates as ctjax (joint names xQ .. b3 of docs/conventions.md), six
 `connect` equalities for the spherical joints, a motor on each active joint
-(T1..T3 in N m about the beta axes, F1..F3 in N along the rails), gravity along -y and
-a keyframe `home` (b = 0.35 m, beta = 0) at which the loops close.  MuJoCo refuses
+(T1..T3 in N m about the beta axes, F1..F3 in N along the rails), a z-up world (ctjax's
+y-up frame turned +90 degrees about x, gravity along -z), a floor, lights and a camera for
+viewing, and a keyframe `home` (b = 0.35 m, beta = 0) at which the loops close and at which
+the model starts.  MuJoCo refuses
 inertias with a zero principal moment or violating the triangle inequality (the
 paper's I_Q does); they are changed minimally (zero moments raised to --min-moment,
 the largest lowered onto the limit), which changes the paper-path efforts by less
