@@ -1,0 +1,99 @@
+"""The motion of a sweep: the desired path from its table, the PD gains, the per-trajectory metrics.
+
+The desired path ``Xa_d(t)`` is the cubic Hermite interpolant of the tabulated positions and
+rates (columns ``t, beta1..b3, dbeta1..db3``, as ``ctjax paper-path`` writes them), so its
+derivative, which :func:`ctjax.pd_feedback` takes by forward-mode autodiff, is continuous and
+equals the tabulated rates at the rows; it is held at the end values outside the table.
+"""
+
+from __future__ import annotations
+
+import functools
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+import ctjax
+from ctjax.simulation import paper_pd_gains
+
+__all__ = ["hermite_path", "pd_gains", "MotionModel"]
+
+
+def hermite_path(t_tab: np.ndarray, xa: np.ndarray, xad: np.ndarray):
+    """``path(t) -> Xa_d (6,)``: cubic Hermite through ``xa`` (K, 6) with slopes ``xad``
+    (K, 6) at the strictly increasing times ``t_tab`` (K,), s; clamped outside the table."""
+    t_tab, xa, xad = (jnp.asarray(a, jnp.float64) for a in (t_tab, xa, xad))
+    last = t_tab.shape[0] - 2
+
+    def path(t):
+        tc = jnp.clip(t, t_tab[0], t_tab[-1])
+        i = jnp.clip(jnp.searchsorted(t_tab, tc, side="right") - 1, 0, last)
+        h = t_tab[i + 1] - t_tab[i]
+        s = (tc - t_tab[i]) / h
+        s2, s3 = s * s, s * s * s
+        return ((2 * s3 - 3 * s2 + 1) * xa[i] + (s3 - 2 * s2 + s) * h * xad[i]
+                + (-2 * s3 + 3 * s2) * xa[i + 1] + (s3 - s2) * h * xad[i + 1])
+
+    path.__name__ = "desired_path"
+    return path
+
+
+def pd_gains(spec) -> tuple[np.ndarray, np.ndarray] | None:
+    """``(Kp, Kd)`` (6,) each for the spec's PD loop, or None in open loop.
+
+    From ``motion.kp``/``kd`` as given, or by :func:`ctjax.simulation.paper_pd_gains` from
+    ``omega``, ``zeta`` and the reduced inertia M̃ of the nominal robot at the nominal initial
+    state: the controller is designed for the nominal robot, whatever the sampled one is.
+    Raises ValueError when the nominal robot does not assemble there.
+    """
+    if not spec.feedback:
+        return None
+    if spec.kp is not None:
+        return spec.kp, spec.kd
+    xa0 = jnp.asarray(spec.x0[:6])
+    sol = jax.jit(ctjax.forward_kinematics)(spec.params, xa0)
+    if not bool(sol.converged):
+        raise ValueError(f"{spec.path}: the nominal robot does not assemble at the nominal initial "
+                         f"state (loop-closure residual {float(sol.residual):.3e} m); check "
+                         f"[initial], motion.desired and [params]")
+    Kp, Kd = paper_pd_gains(spec.params, spec.omega, spec.zeta, jnp.concatenate([sol.xp, xa0]))
+    return np.asarray(Kp), np.asarray(Kd)
+
+
+class MotionModel:
+    """What one sweep simulates and measures, built once so every chunk reuses one program.
+
+    ``feedback``: the :func:`ctjax.pd_feedback` law (None in open loop); ``gains``: its
+    ``(Kp, Kd)``; ``metrics(x (B, T, 12), valid (B, T), t (T,))`` -> ``(peak |effort| (B, 6),
+    max |Xa − Xa_d| (B, 6) or None)`` over the valid rows (NaN where none is valid).
+    """
+
+    def __init__(self, spec):
+        self.table = (jnp.asarray(spec.efforts[0]), jnp.asarray(spec.efforts[1]))
+        self.path = hermite_path(*spec.desired) if spec.desired is not None else None
+        gains = pd_gains(spec)
+        self.gains = None if gains is None else tuple(jnp.asarray(g) for g in gains)
+        self.feedback = ctjax.pd_feedback(self.path) if gains is not None else None
+        self._metrics = jax.jit(functools.partial(_metrics, self.table, self.path, self.feedback))
+
+    def metrics(self, x, valid, t):
+        return self._metrics(x, valid, t, self.gains)
+
+
+def _metrics(table, path, feedback, x, valid, t, gains):
+    table_t, table_u = table
+
+    def effort(ti, xi):
+        u = ctjax.interpolate_efforts(table_t, table_u, ti)
+        return u if feedback is None else u + feedback(ti, xi, gains)
+
+    u = jax.vmap(jax.vmap(effort, in_axes=(0, 0)), in_axes=(None, 0))(t, x)
+    mask = valid[..., None]
+    any_valid = jnp.any(valid, axis=1)[:, None]
+    peak = jnp.where(any_valid, jnp.max(jnp.where(mask, jnp.abs(u), -jnp.inf), axis=1), jnp.nan)
+    if path is None:
+        return peak, None
+    err = jnp.abs(x[..., :6] - jax.vmap(path)(t)[None])
+    track = jnp.where(any_valid, jnp.max(jnp.where(mask, err, -jnp.inf), axis=1), jnp.nan)
+    return peak, track
