@@ -27,7 +27,8 @@ def hermite_path(t_tab: np.ndarray, xa: np.ndarray, xad: np.ndarray):
     last = t_tab.shape[0] - 2
 
     def path(t):
-        tc = jnp.clip(t, t_tab[0], t_tab[-1])
+        # where, not clip: clip's derivative is 1/2 at the end points (t = t_tab[0] included).
+        tc = jnp.where(t < t_tab[0], t_tab[0], jnp.where(t > t_tab[-1], t_tab[-1], t))
         i = jnp.clip(jnp.searchsorted(t_tab, tc, side="right") - 1, 0, last)
         h = t_tab[i + 1] - t_tab[i]
         s = (tc - t_tab[i]) / h
