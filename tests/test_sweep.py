@@ -202,17 +202,19 @@ def stores(folder):
     spec = folder / "spec.toml"
     a, b, c = folder / "one.zarr", folder / "two.zarr", folder / "resumed.zarr"
     port = _free_port()
+    # All at once: the processes' time is mostly tracing and loading compiled programs.
     procs = [subprocess.Popen(
         [sys.executable, "-m", "ctjax", "sweep", "--spec", str(spec), "--output", str(b), "--quiet",
          "--coordinator", f"127.0.0.1:{port}", "--num-processes", "2", "--process-id", str(i)],
         env=_env(), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True) for i in range(2)]
+    killer = subprocess.Popen([sys.executable, "-c", _KILLER, str(spec), str(c)], env=_env(),
+                              stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", ctjax.ParamsWarning)
         report_a = run_sweep(spec, a, progress=False)
     outs = [p.communicate(timeout=600) for p in procs]
-
-    killed = subprocess.run([sys.executable, "-c", _KILLER, str(spec), str(c)], env=_env(),
-                            capture_output=True, text=True, timeout=600)
+    killed_out = killer.communicate(timeout=600)
+    killed = subprocess.CompletedProcess(killer.args, killer.returncode, *killed_out)
     left = {}
     if killed.returncode == -signal.SIGKILL:
         g = zarr.open_group(str(c), mode="r+", use_consolidated=False)
