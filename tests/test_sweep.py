@@ -10,6 +10,7 @@ import signal
 import socket
 import subprocess
 import sys
+import tempfile
 import textwrap
 import warnings
 from pathlib import Path
@@ -163,6 +164,22 @@ def _env() -> dict:
     return env
 
 
+def _start(cmd: list[str]) -> subprocess.Popen:
+    """A process with its output in files: a pipe that nobody reads while the test waits for
+    another process could fill, block this one, and so the other at a barrier."""
+    out, err = tempfile.TemporaryFile("w+"), tempfile.TemporaryFile("w+")
+    p = subprocess.Popen(cmd, env=_env(), stdout=out, stderr=err, text=True)
+    p.files = (out, err)
+    return p
+
+
+def _wait(p: subprocess.Popen) -> tuple[str, str]:
+    p.wait(timeout=600)
+    for f in p.files:
+        f.seek(0)
+    return tuple(f.read() for f in p.files)
+
+
 _KILLER = textwrap.dedent("""
     import os, signal, sys
     import ctjax
@@ -203,18 +220,15 @@ def stores(folder):
     a, b, c = folder / "one.zarr", folder / "two.zarr", folder / "resumed.zarr"
     port = _free_port()
     # All at once: the processes' time is mostly tracing and loading compiled programs.
-    procs = [subprocess.Popen(
-        [sys.executable, "-m", "ctjax", "sweep", "--spec", str(spec), "--output", str(b), "--quiet",
-         "--coordinator", f"127.0.0.1:{port}", "--num-processes", "2", "--process-id", str(i)],
-        env=_env(), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True) for i in range(2)]
-    killer = subprocess.Popen([sys.executable, "-c", _KILLER, str(spec), str(c)], env=_env(),
-                              stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    procs = [_start([sys.executable, "-m", "ctjax", "sweep", "--spec", str(spec), "--output", str(b), "--quiet",
+                     "--coordinator", f"127.0.0.1:{port}", "--num-processes", "2", "--process-id", str(i)])
+             for i in range(2)]
+    killer = _start([sys.executable, "-c", _KILLER, str(spec), str(c)])
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", ctjax.ParamsWarning)
         report_a = run_sweep(spec, a, progress=False)
-    outs = [p.communicate(timeout=600) for p in procs]
-    killed_out = killer.communicate(timeout=600)
-    killed = subprocess.CompletedProcess(killer.args, killer.returncode, *killed_out)
+    outs = [_wait(p) for p in procs]
+    killed = subprocess.CompletedProcess(killer.args, killer.returncode, *_wait(killer))
     left = {}
     if killed.returncode == -signal.SIGKILL:
         g = zarr.open_group(str(c), mode="r+", use_consolidated=False)

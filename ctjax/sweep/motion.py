@@ -9,6 +9,7 @@ equals the tabulated rates at the rows; it is held at the end values outside the
 from __future__ import annotations
 
 import functools
+import hashlib
 
 import jax
 import jax.numpy as jnp
@@ -71,15 +72,36 @@ class MotionModel:
     """
 
     def __init__(self, spec):
-        self.table = (jnp.asarray(spec.efforts[0]), jnp.asarray(spec.efforts[1]))
-        self.path = hermite_path(*spec.desired) if spec.desired is not None else None
         gains = pd_gains(spec)
         self.gains = None if gains is None else tuple(jnp.asarray(g) for g in gains)
-        self.feedback = ctjax.pd_feedback(self.path) if gains is not None else None
-        self._metrics = jax.jit(functools.partial(_metrics, self.table, self.path, self.feedback))
+        self.table, self.path, self.feedback, self._metrics = _functions(
+            _key(spec.efforts), None if spec.desired is None else _key(spec.desired), gains is not None)
 
     def metrics(self, x, valid, t):
         return self._metrics(x, valid, t, self.gains)
+
+
+_TABLES: dict[bytes, tuple[np.ndarray, ...]] = {}
+
+
+def _key(arrays) -> bytes:
+    """A hashable stand-in for a tuple of tables (kept in ``_TABLES``): their digest."""
+    h = hashlib.sha256()
+    for a in arrays:
+        h.update(str(np.shape(a)).encode() + np.ascontiguousarray(a, dtype=np.float64).tobytes())
+    key = h.digest()
+    _TABLES[key] = tuple(np.asarray(a, dtype=np.float64) for a in arrays)
+    return key
+
+
+@functools.lru_cache(maxsize=16)
+def _functions(efforts_key: bytes, desired_key: bytes | None, feedback: bool):
+    """The table, path, feedback law and jitted metrics of one motion: the same function
+    objects for the same tables, so a second sweep in a process reuses the compiled programs."""
+    table = tuple(jnp.asarray(a) for a in _TABLES[efforts_key])
+    path = None if desired_key is None else hermite_path(*_TABLES[desired_key])
+    law = ctjax.pd_feedback(path) if feedback else None
+    return table, path, law, jax.jit(functools.partial(_metrics, table, path, law))
 
 
 def _metrics(table, path, feedback, x, valid, t, gains):
