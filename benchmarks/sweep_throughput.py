@@ -125,6 +125,7 @@ def _worker_memory(args) -> dict:
         run_sweep(spec, out, progress=False)
         return time.perf_counter() - t, out
 
+    memory()  # untimed: simulate's forward kinematics of the whole batch's x0 compiles for its size
     t_mem, t_stream, store = [], [], None
     for i in range(args.repeats):
         t_mem.append(memory())

@@ -62,6 +62,7 @@ def folder(tmp_path_factory) -> Path:
                 | {"d" + n: xad[:, i] for i, n in enumerate(STATES)})
     write_table(d / "E.csv", {"t": t[[0, -1]]} | {n: np.zeros(2) for n in EFFORTS})
     (d / "spec.toml").write_text(SPEC)
+    (d / "robot.toml").write_text("l_d = 0.01\n")  # too short to reach the base joints
     return d
 
 
@@ -97,7 +98,8 @@ BAD_SPECS = [
     ("kp of the wrong length", SPEC.replace("omega = 30\nzeta = 1", "kp = [1, 1]\nkd = [1, 1, 1, 1, 1, 1]"),
      "'motion.kp'"),
     ("unknown robot parameter", SPEC + "\n[params]\nm_X = 1.0\n", "'params.m_X'"),
-    ("impossible robot", SPEC + "\n[params]\nm_u = -1.0\n", "'params.m_u'"),
+    ("impossible robot", SPEC + "\n[params]\ng = 9.8\nm_u = -1.0\n", "'params.m_u'"),
+    ("impossible robot in a file", SPEC + '\n[params]\nfile = "robot.toml"\n', "robot.toml: l_d"),
     ("grid of another size than n", SPEC.replace("uniform = [1.2, 2.4]", "values = [1.2, 2.4, 3.0, 3.5]")
      + "\n[sample]\ngrid = true\n", "'n'"),
     ("unknown initial key", SPEC + "\n[initial]\nbeta7 = 0.1\n", "'initial.beta7'"),

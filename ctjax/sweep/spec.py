@@ -25,6 +25,7 @@ from __future__ import annotations
 import hashlib
 import json
 import math
+import re
 import tomllib
 import warnings
 from dataclasses import dataclass
@@ -175,8 +176,8 @@ def load_spec(path: str | Path) -> SweepSpec:
         r.fail("dynamics", f"{dynamics!r} is not one of 'fast', 'reference'")
 
     files: dict[str, Path] = {}
-    overrides = _params_overrides(r, raw.get("params", {}), files)
-    params = _nominal_params(r, overrides)
+    overrides, where = _params_overrides(r, raw.get("params", {}), files)
+    params = _nominal_params(r, overrides, where)
     motion = r.table(raw, "motion", required=True)
     r.keys(motion, _MOTION_KEYS, "motion")
     efforts, desired = _motion_tables(r, motion, files)
@@ -276,10 +277,12 @@ class _Reader:
         return p
 
 
-def _params_overrides(r: _Reader, table: Any, files: dict) -> dict:
+def _params_overrides(r: _Reader, table: Any, files: dict) -> tuple[dict, dict]:
+    """The parameter overrides (file first, then the table), and the key that set each one."""
     if not isinstance(table, dict):
         r.fail("params", f"must be a table, got {table!r}")
     values: dict[str, Any] = {}
+    where: dict[str, str] = {}
     p = r.file(table, "file", "params", files)
     if p is not None:
         try:
@@ -290,16 +293,27 @@ def _params_overrides(r: _Reader, table: Any, files: dict) -> dict:
         if not isinstance(data, dict):
             r.fail("params.file", f"{p} must hold a table of parameter names")
         values.update(data)
+        where.update({k: f"params.file ({p.name}: {k})" for k in data})
     values.update({k: v for k, v in table.items() if k != "file"})
-    return values
+    where.update({k: f"params.{k}" for k in table if k != "file"})
+    return values, where
 
 
-def _nominal_params(r: _Reader, overrides: dict) -> Params:
+def _nominal_params(r: _Reader, overrides: dict, where: dict) -> Params:
+    from ctjax.sweep.sampling import param_leaves
+
+    known = param_leaves(Params.paper())[0]
+    for k in overrides:
+        if k not in known:
+            r.fail(where[k], f"unknown parameter; valid names are {list(known)}")
     try:
         return Params.paper(**overrides)
     except ParamsError as exc:
-        bad = next((k for k in overrides if k in str(exc)), None)
-        raise SpecError(f"{r.path}: key {('params.' + bad) if bad else 'params'!r}: {exc}") from None
+        # The message starts with the parameter at fault (or names it first).
+        named = sorted((m.start(), k) for k in overrides
+                       if (m := re.search(rf"(?<![\w.]){re.escape(k)}(?![\w])", str(exc))))
+        key = where[named[0][1]] if named else "params"
+        raise SpecError(f"{r.path}: key {key!r}: {exc}") from None
 
 
 def _motion_tables(r: _Reader, motion: dict, files: dict):
