@@ -2,7 +2,7 @@
 
 The feed-forward is the virtual-work efforts (Eq. 40) of the paper's robot along Eq. 42, the PD
 loop (``omega = 30`` rad/s, ``zeta = 1``) is designed for that robot; the sweep then changes the
-platform mass ``m_Q`` over a grid (0.5x to 3x the paper's 1.63 kg) and perturbs the initial
+platform mass ``m_Q`` over a grid (0.5x to 1.5x the paper's 1.63 kg) and perturbs the initial
 ``beta1`` and ``b1`` at random, so the controller meets a robot it was not tuned for.  It runs as
 ``ctjax sweep`` does (``ctjax.sweep.run_sweep``, resumable: run it again to complete a killed run)
 and plots, against the mass, the max tracking error and the peak efforts of every trajectory,
@@ -94,10 +94,10 @@ def plot(ds, path: Path) -> None:
         a.set_xlabel("platform mass m_Q (kg)")
         a.set_ylabel(label)
     a = ax[2]
-    a.plot(m[ok], peak[ok, :3].max(1), "o", ms=4, alpha=0.7, label="max |T| (N m)")
-    a.plot(m[ok], peak[ok, 3:].max(1), "s", ms=4, alpha=0.7, label="max |F| (N)")
+    a.semilogy(m[ok], peak[ok, :3].max(1), "o", ms=4, alpha=0.7, label="max |T| (N m)")
+    a.semilogy(m[ok], peak[ok, 3:].max(1), "s", ms=4, alpha=0.7, label="max |F| (N)")
     if (~ok).any():
-        a.plot(m[~ok], peak[~ok].max(1), "x", color="C3", ms=7, label="failed")
+        a.semilogy(m[~ok], peak[~ok].max(1), "x", color="C3", ms=7, label="failed (up to t_stop)")
     a.set_xlabel("platform mass m_Q (kg)")
     a.set_ylabel("peak |effort|")
     for a in ax:
@@ -122,7 +122,7 @@ def main(argv: list[str] | None = None) -> int:
     from ctjax.sweep import run_sweep
 
     args.output.mkdir(parents=True, exist_ok=True)
-    masses = np.linspace(0.5, 3.0, args.masses) * 1.63
+    masses = np.linspace(0.5, 1.5, args.masses) * 1.63
     spec = write_inputs(args.output, args.horizon, args.dt, masses, args.per_mass, args.chunk)
     store = args.output / "sweep_mass.zarr"
     with warnings.catch_warnings():

@@ -69,6 +69,6 @@ def run(args: argparse.Namespace) -> int:
     resumed = f", {report.done_before} of them there before" if report.done_before else ""
     procs = f" over {jax.process_count()} processes" if jax.process_count() > 1 else ""
     print(f"wrote {args.output}: {spec.n} trajectories in {spec.n_chunks} chunks{resumed}{procs}; "
-          f"this process {len(report.computed)} chunks, {report.rate:.3g} trajectory-steps/s; "
+          f"this process {len(report.computed)} chunks, {report.rate:.3g} trajectory-steps/s (compile included); "
           f"status: {counts}", file=sys.stdout)
     return 0
