@@ -230,7 +230,8 @@ def stores(folder):
         warnings.simplefilter("ignore", ctjax.ParamsWarning)
         report_a = run_sweep(spec, a, progress=False)
     outs = [_wait(p) for p in procs]
-    killed = subprocess.CompletedProcess(killer.args, killer.returncode, *_wait(killer))
+    killed_out = _wait(killer)
+    killed = subprocess.CompletedProcess(killer.args, killer.returncode, *killed_out)
     left = {}
     if killed.returncode == -signal.SIGKILL:
         g = zarr.open_group(str(c), mode="r+", use_consolidated=False)
