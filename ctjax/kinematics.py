@@ -16,15 +16,13 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ctjax.geometry import (
-    IDX_LOWER,
-    IDX_UPPER,
-    constraint_lower,
-    constraint_residual,
-    constraint_upper,
-    home_configuration,
-)
+from ctjax import newton
+from ctjax._api import public
+from ctjax.geometry import _constraint_residual, constraint_lower, constraint_upper
+from ctjax.geometry import _home_configuration as home_configuration
+from ctjax.newton import ACCEPT_TOL, MAX_ITER, NEWTON_TOL
 from ctjax.params import Params
+from ctjax.robot import IDX_LOWER, IDX_UPPER
 
 __all__ = [
     "KinematicsError", "KinematicsSolution",
@@ -34,10 +32,7 @@ __all__ = [
     "NEWTON_TOL", "ACCEPT_TOL",
 ]
 
-NEWTON_TOL = 1e-13   # m: stop iterating (round-off level for lengths of order 0.3 m)
-ACCEPT_TOL = 1e-9    # m: a solve whose residual stays above this has not converged
-_MAX_ITER = 25
-_IDX_IK = np.arange(6, 24)  # unknowns of inverse kinematics: P pose, au, ad, Xa
+_MAX_ITER = MAX_ITER
 
 
 class KinematicsError(RuntimeError):
@@ -82,40 +77,47 @@ class KinematicsSolution(NamedTuple):
 
 
 # ------------------------------------------------------------------ Jacobians
+@public(shapes={"q": (24,)})
 def constraint_jacobian(params: Params, q: jax.Array) -> jax.Array:
     """``A = ∂f/∂q`` (18, 24) (Eq. 10), by forward-mode autodiff."""
-    return jax.jacfwd(constraint_residual, argnums=1)(params, q)
+    return jax.jacfwd(_constraint_residual, argnums=1)(params, q)
 
 
+@public(shapes={"q": (24,)})
 def split_jacobian(params: Params, q: jax.Array) -> tuple[jax.Array, jax.Array]:
     """``(J_p, J_a) = (A[:, :18], A[:, 18:])`` (Eq. 11)."""
     A = constraint_jacobian(params, q)
     return A[:, :18], A[:, 18:]
 
 
+@public(shapes={"q": (24,)})
 def passive_jacobian(params: Params, q: jax.Array) -> jax.Array:
     """``J = −J_p⁻¹ J_a`` (18, 6) (Eq. 12): ``Ẋp = J Ẋa``."""
     Jp, Ja = split_jacobian(params, q)
     return -jnp.linalg.solve(Jp, Ja)
 
 
+@public(shapes={"q": (24,)})
 def end_effector_jacobian(params: Params, q: jax.Array) -> jax.Array:
     """``J[0:6, :]`` (6, 6) (Eq. 13): rates of Q's pose (m/s, Euler-angle rates) from Ẋa."""
     return passive_jacobian(params, q)[:6]
 
 
+@public(shapes={"q": (24,)})
 def null_space(params: Params, q: jax.Array) -> jax.Array:
     """``N = [J; I6]`` (24, 6) (Eq. 31), with ``A N = 0`` and ``q̇ = N Ẋa``."""
     return jnp.concatenate([passive_jacobian(params, q), jnp.eye(6)], axis=0)
 
 
+@public(shapes={"q": (24,), "qd": (24,)})
 def constraint_drift(params: Params, q: jax.Array, qd: jax.Array) -> jax.Array:
     """``Ȧ q̇`` (18,): second directional derivative of ``f`` along ``q̇`` (m/s²)."""
-    f = lambda s: constraint_residual(params, q + s * qd)
+    f = lambda s: _constraint_residual(params, q + s * qd)
     first = lambda s: jax.jvp(f, (s,), (jnp.ones_like(s),))[1]
     return jax.jvp(first, (jnp.zeros(()),), (jnp.ones(()),))[1]
 
 
+@public(shapes={"q": (24,), "qd": (24,)})
 def null_space_drift(params: Params, q: jax.Array, qd: jax.Array) -> jax.Array:
     """``Ṅ Ẋa = [−J_p⁻¹ (Ȧ q̇); 0]`` (24,), for ``q̇ = N Ẋa`` (Eq. 31–32)."""
     Jp, _ = split_jacobian(params, q)
@@ -123,72 +125,50 @@ def null_space_drift(params: Params, q: jax.Array, qd: jax.Array) -> jax.Array:
     return jnp.concatenate([top, jnp.zeros(6)])
 
 
+@public(shapes={"q": (24,), "qd": (24,)})
 def null_space_dot(params: Params, q: jax.Array, qd: jax.Array) -> jax.Array:
     """``Ṅ = dN/dt`` (24, 6) along ``q̇`` (24,), by a JVP of :func:`null_space`."""
     return jax.jvp(lambda q_: null_space(params, q_), (q,), (qd,))[1]
 
 
+@public(shapes={"q": (24,)})
 def singularity_measure(params: Params, q: jax.Array) -> jax.Array:
-    """Condition number of ``J_p`` (2-norm); large near a singular configuration."""
+    """Condition number of ``J_p`` (2-norm) at ``q`` (24,); large near a singular
+    configuration.  :func:`ctjax.fast.singularity_measure` is the same quantity (without a
+    derivative)."""
     Jp, _ = split_jacobian(params, q)
     s = jnp.linalg.svd(Jp, compute_uv=False)
     return s[0] / s[-1]
 
 
-# ----------------------------------------------------------------- Newton core
-def _newton(residual, z0, max_iter):
-    """Plain Newton on ``residual(z) = 0`` with a bounded iteration count."""
-    jac = jax.jacfwd(residual)
-
-    def cond(state):
-        z, r, k = state
-        return (k < max_iter) & (jnp.max(jnp.abs(r)) > NEWTON_TOL) & jnp.all(jnp.isfinite(r))
-
-    def body(state):
-        z, r, k = state
-        z = z - jnp.linalg.solve(jac(z), r)
-        return z, residual(z), k + 1
-
-    z, r, k = jax.lax.while_loop(cond, body, (z0, residual(z0), jnp.array(0)))
-    return z, k
+# ----------------------------------------------------------- forward kinematics
+def _f_of_xp(xp, theta):
+    params, xa = theta
+    return _constraint_residual(params, jnp.concatenate([xp, xa]))
 
 
-def _fk_solve(params: Params, xa: jax.Array, guess: jax.Array):
+def _fk_solve(theta, guess):
+    """Two 9×9 Newton solves (lower half, then upper half, docs/conventions.md): ``Xp`` (18,)."""
+    params, xa = theta
     q0 = jnp.concatenate([guess, xa])
-
-    def lower(z):
-        return constraint_lower(params, q0.at[IDX_LOWER].set(z))
-
-    z_lo, k_lo = _newton(lower, q0[IDX_LOWER], _MAX_ITER)
+    z_lo, _ = newton.iterate(*newton.dense_step(
+        lambda z: constraint_lower(params, q0.at[IDX_LOWER].set(z))), q0[IDX_LOWER], max_iter=_MAX_ITER)
     q1 = q0.at[IDX_LOWER].set(z_lo)
-
-    def upper(z):
-        return constraint_upper(params, q1.at[IDX_UPPER].set(z))
-
-    z_up, k_up = _newton(upper, q1[IDX_UPPER], _MAX_ITER)
-    return q1.at[IDX_UPPER].set(z_up), jnp.maximum(k_lo, k_up)
+    z_up, _ = newton.iterate(*newton.dense_step(
+        lambda z: constraint_upper(params, q1.at[IDX_UPPER].set(z))), q1[IDX_UPPER], max_iter=_MAX_ITER)
+    return q1.at[IDX_UPPER].set(z_up)[:18]
 
 
-@jax.custom_jvp
+_fk_xp = newton.implicit(_fk_solve, newton.dense_tangent(_f_of_xp))
+
+
 def _fk_q(params: Params, xa: jax.Array, guess: jax.Array) -> jax.Array:
-    return _fk_solve(params, xa, guess)[0]
+    """``q`` (24,) from the actuators ``xa`` (6,), Newton from ``guess`` (18,); differentiable
+    in ``params`` and ``xa`` by the implicit function theorem."""
+    return jnp.concatenate([_fk_xp((params, xa), guess), xa])
 
 
-@_fk_q.defjvp
-def _fk_q_jvp(primals, tangents):
-    params, xa, guess = primals
-    dparams, dxa, _ = tangents  # the guess does not move the solution
-    q = _fk_q(params, xa, guess)
-    # Implicit function theorem on f(Xp(xa, params), xa, params) = 0.
-    def f_of(p, a):
-        return constraint_residual(p, jnp.concatenate([q[:18], a]))
-
-    _, df = jax.jvp(f_of, (params, xa), (dparams, dxa))
-    Jp = jax.jacfwd(lambda xp: constraint_residual(params, jnp.concatenate([xp, xa])))(q[:18])
-    dxp = -jnp.linalg.solve(Jp, df)
-    return q, jnp.concatenate([dxp, dxa])
-
-
+@public(shapes={"xa": (6,), "guess": (18,)})
 def forward_kinematics(
     params: Params, xa: jax.Array, guess: jax.Array | None = None
 ) -> KinematicsSolution:
@@ -198,7 +178,7 @@ def forward_kinematics(
       params: robot parameters.
       xa: actuators ``[beta1, beta2, beta3, b1, b2, b3]`` (6,), rad and m.
       guess: passive coordinates (18,) to start from (e.g. the previous step); the
-        MODEL.md home pose at the mean of ``b`` when omitted.
+        docs/conventions.md home pose at the mean of ``b`` when omitted.
 
     Returns:
       :class:`KinematicsSolution`; differentiable in ``params`` and ``xa``.
@@ -210,41 +190,30 @@ def forward_kinematics(
 
 
 def _solution(params: Params, q: jax.Array) -> KinematicsSolution:
-    res = jnp.max(jnp.abs(constraint_residual(params, q)))
-    return KinematicsSolution(q, res, jnp.isfinite(res) & (res < ACCEPT_TOL))
+    return KinematicsSolution(q, *newton.status(_constraint_residual(params, q)))
 
 
 # ------------------------------------------------------------ inverse kinematics
-def _ik_solve(params: Params, pose_Q: jax.Array, guess: jax.Array):
-    q0 = jnp.concatenate([pose_Q, guess])
-
-    def residual(z):
-        return constraint_residual(params, q0.at[_IDX_IK].set(z))
-
-    z, k = _newton(residual, q0[_IDX_IK], _MAX_ITER)
-    return q0.at[_IDX_IK].set(z), k
+def _f_of_z(z, theta):
+    params, pose_Q = theta
+    return _constraint_residual(params, jnp.concatenate([pose_Q, z]))
 
 
-@jax.custom_jvp
+def _ik_solve(theta, guess):
+    """One 18×18 Newton solve for ``q[6:]`` (P pose, au, ad, Xa) at Q's pose."""
+    z, _ = newton.iterate(*newton.dense_step(lambda z: _f_of_z(z, theta)), guess, max_iter=_MAX_ITER)
+    return z
+
+
+_ik_z = newton.implicit(_ik_solve, newton.dense_tangent(_f_of_z))
+
+
 def _ik_q(params: Params, pose_Q: jax.Array, guess: jax.Array) -> jax.Array:
-    return _ik_solve(params, pose_Q, guess)[0]
+    """``q`` (24,) with ``q[:6] == pose_Q`` (6,), Newton on ``q[6:]`` from ``guess`` (18,)."""
+    return jnp.concatenate([pose_Q, _ik_z((params, pose_Q), guess)])
 
 
-@_ik_q.defjvp
-def _ik_q_jvp(primals, tangents):
-    params, pose_Q, guess = primals
-    dparams, dpose, _ = tangents
-    q = _ik_q(params, pose_Q, guess)
-
-    def f_of(p, pose):
-        return constraint_residual(p, jnp.concatenate([pose, q[6:]]))
-
-    _, df = jax.jvp(f_of, (params, pose_Q), (dparams, dpose))
-    Ju = jax.jacfwd(lambda z: constraint_residual(params, jnp.concatenate([pose_Q, z])))(q[6:])
-    dz = -jnp.linalg.solve(Ju, df)
-    return q, jnp.concatenate([dpose, dz])
-
-
+@public(shapes={"pose_Q": (6,), "guess": (18,)})
 def inverse_kinematics(
     params: Params, pose_Q: jax.Array, guess: jax.Array | None = None
 ) -> KinematicsSolution:

@@ -36,7 +36,7 @@ RTOL_GRAD = 1e-8
 @pytest.fixture(scope="module")
 def params():
     with warnings.catch_warnings():
-        warnings.simplefilter("ignore", ctjax.ParamsWarning)  # the paper's I_Q (MODEL.md)
+        warnings.simplefilter("ignore", ctjax.ParamsWarning)  # the paper's I_Q (docs/conventions.md)
         return ctjax.Params.paper()
 
 
@@ -144,7 +144,8 @@ def test_forward_dynamics_matches_reference(params, states, fd_batch):
 
 def test_reduced_model_matches_reference(params, states):
     q, xad = states["q"][2], states["xad"][2]
-    got = fast.reduced_model_fast(params, q, xad)
+    got = fast.reduced_model(params, q, xad)
+    assert fast.reduced_model_fast is fast.reduced_model  # the former name, an alias
     ref = virtual_work.reduced_model_fast(params, q, xad)
     for name, a, b in zip(("M_tilde", "bias", "G_tilde"), got, ref, strict=True):
         _close(a, b, RTOL_DYN, name)

@@ -1,4 +1,4 @@
-"""Derivatives the trajectory optimiser (issue 5) relies on, on the small problem of
+"""Derivatives the trajectory optimiser relies on, on the small problem of
 ``trajopt_small``: the effort cost, the continuity Jacobian, the constraints' curvature.
 
 Its own file so that pytest-xdist (``--dist loadfile``) runs it beside the solver's tests
@@ -13,17 +13,13 @@ import numpy as np
 import pytest
 from trajopt_small import SMALL
 
-from ctjax.optimize import (
-    _index,
-    _linearize,
-    _node_states,
-    _scatter_blocks,
-    _segments_curvature,
-    _unpack,
-    effort_cost,
-    effort_hessian,
-    start_state,
-)
+from ctjax.optimize import effort_cost, effort_hessian, start_state
+from ctjax.optimize.curvature import scatter_blocks as _scatter_blocks
+from ctjax.optimize.curvature import segments_curvature as _segments_curvature
+from ctjax.optimize.transcription import index as _index
+from ctjax.optimize.transcription import linearize as _linearize
+from ctjax.optimize.transcription import node_states as _node_states
+from ctjax.optimize.transcription import unpack as _unpack
 
 FD_REL = 1e-5           # central differences with h = 1e-6: O(h^2) + round-off/h, relative
 CURVATURE_REL = 1e-4    # one-sided steps of 1e-6 relative (O(h |∇³|)) vs central ones of 1e-5
@@ -44,7 +40,7 @@ def test_effort_cost_is_exact_integral():
 
 def test_cost_gradient_matches_finite_differences(small_init):
     """The solver's cost gradient in the controls, ``2Hu``, vs central differences of
-    :func:`effort_cost` (the issue's gradient check; the cost is the exact integral)."""
+    :func:`effort_cost` (the cost is the exact integral)."""
     eff = small_init[0]
     nu = _index(SMALL).nu
     u = eff.reshape(-1) + 1.0  # away from zero, where the gradient would vanish
