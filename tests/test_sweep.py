@@ -222,7 +222,7 @@ def stores(folder):
     a, b, c = folder / "one.zarr", folder / "two.zarr", folder / "resumed.zarr"
     port = _free_port()
     # All at once: the processes' time is mostly tracing and loading compiled programs.
-    procs = [_start([sys.executable, "-m", "ctjax", "sweep", "--spec", str(spec), "--output", str(b), "--quiet",
+    procs = [_start([sys.executable, "-m", "ctjax", "sweep", "--spec", str(spec), "--output", str(b),
                      "--coordinator", f"127.0.0.1:{port}", "--num-processes", "2", "--process-id", str(i)])
              for i in range(2)]
     killer = _start([sys.executable, "-c", _KILLER, str(spec), str(c)])

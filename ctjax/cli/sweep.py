@@ -47,7 +47,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="address of process 0 for a multi-process run (jax.distributed)")
     p.add_argument("--num-processes", type=int, metavar="N", default=None, help="processes in the run")
     p.add_argument("--process-id", type=int, metavar="I", default=None, help="this process, 0..N-1")
-    p.add_argument("--quiet", action="store_true", help="no progress bar or compile notices")
+    p.add_argument("--quiet", action="store_true", help="nothing on stdout, no progress bar or compile notices")
 
 
 def run(args: argparse.Namespace) -> int:
