@@ -20,8 +20,9 @@ ctjax.configure()
 # pytest-xdist (``--dist loadfile``, one file per worker at a time) starts them at once and
 # the light files fill in beside them; in collection (alphabetical) order the solver's file
 # started last and ran alone for its last ~6 min.
-_HEAVY_FIRST = ("test_optimize.py", "test_asymmetric.py", "test_benchmark_smoke.py", "test_optimize_derivatives.py",
-                "test_simulation.py", "test_dynamics.py", "test_fast.py", "test_casadi_model.py")
+_HEAVY_FIRST = ("test_optimize.py", "test_asymmetric.py", "test_sweep.py", "test_benchmark_smoke.py",
+                "test_optimize_derivatives.py", "test_simulation.py", "test_dynamics.py", "test_fast.py",
+                "test_casadi_model.py")
 
 
 def pytest_collection_modifyitems(items):
