@@ -362,7 +362,8 @@ def test_the_table_reaches_every_engine(params):
     rb = pnb.build_model(params)
     assert [rb.model.frames[f].name for f in rb.body_frames] == list(names)
     m = mjb.load_model(params)
-    assert sorted(m.body(k).name for k in range(1, m.nbody)) == sorted(names)
+    bodies = [m.body(k).name for k in range(1, m.nbody) if m.body(k).name != mjb.ROOT_BODY]  # the z-up frame
+    assert sorted(bodies) == sorted(names)
     masses = np.asarray(ctjax.body_masses(params))
     assert np.allclose([m.body(n).mass[0] for n in names], masses, rtol=0, atol=1e-15)
     import casadi as ca

@@ -117,6 +117,19 @@ def test_bad_spec_names_key_and_file(folder, what, text, key):
     assert key in msg and "bad.toml" in msg, msg
 
 
+def test_params_option_is_the_robot_file(folder):
+    """--params sets the robot as [params] file = ... would; the spec's keys override it; both
+    naming a file is refused."""
+    robot = folder / "heavier.toml"
+    robot.write_text("m_Q = 2.25\nm_BA = 0.75\n")
+    spec = load_spec(_spec(folder, "with_params.toml", SPEC.replace("[motion]", "[params]\nm_BA = 0.5\n\n[motion]")),
+                     params_file=robot)
+    assert float(spec.params.m_Q) == 2.25 and float(spec.params.m_BA) == 0.5
+    both = _spec(folder, "both.toml", SPEC.replace("[motion]", '[params]\nfile = "robot.toml"\n\n[motion]'))
+    with pytest.raises(SpecError, match="give it once"):
+        load_spec(both, params_file=robot)
+
+
 def test_not_toml(folder):
     with pytest.raises(SpecError, match="not valid TOML"):
         load_spec(_spec(folder, "broken.toml", "n = = 1\n"))

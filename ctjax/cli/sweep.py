@@ -47,6 +47,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="address of process 0 for a multi-process run (jax.distributed)")
     p.add_argument("--num-processes", type=int, metavar="N", default=None, help="processes in the run")
     p.add_argument("--process-id", type=int, metavar="I", default=None, help="this process, 0..N-1")
+    p.add_argument("--params", metavar="P", type=Path, default=None,
+                   help="JSON or TOML file of robot parameters, as [params] file = ... in the spec "
+                   "(the spec's other [params] keys override it)")
     p.add_argument("--quiet", action="store_true", help="nothing on stdout, no progress bar or compile notices")
 
 
@@ -57,7 +60,7 @@ def run(args: argparse.Namespace) -> int:
     initialize_distributed(args.coordinator, args.num_processes, args.process_id)
     import jax
 
-    spec = load_spec(args.spec)
+    spec = load_spec(args.spec, params_file=args.params)
     report = run_sweep(spec, args.output, resume=args.resume, progress=not args.quiet)
     if jax.process_index() != 0:
         return 0

@@ -142,8 +142,12 @@ class SweepSpec:
 
 
 # ------------------------------------------------------------------------ parsing
-def load_spec(path: str | Path) -> SweepSpec:
+def load_spec(path: str | Path, params_file: str | Path | None = None) -> SweepSpec:
     """Read and check a sweep specification (module docstring); raises :class:`SpecError`.
+
+    ``params_file`` (the command's ``--params``) is the robot file, as ``[params] file = ...``
+    in the spec would be (the spec's other ``[params]`` keys override it); a spec that names
+    a file of its own as well is refused.
 
     Builds the nominal :class:`ctjax.Params` (which starts JAX: in a multi-process run,
     call :func:`ctjax.sweep.initialize_distributed` first).  Sampled parameters are
@@ -158,6 +162,11 @@ def load_spec(path: str | Path) -> SweepSpec:
     except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
         raise SpecError(f"{path}: not valid TOML: {exc}") from None
     r = _Reader(path)
+    if params_file is not None:
+        table = raw.get("params", {})
+        if isinstance(table, dict) and "file" in table:
+            r.fail("params.file", "names a robot file and so does --params: give it once")
+        raw["params"] = {**(table if isinstance(table, dict) else {}), "file": str(Path(params_file).resolve())}
     r.keys(raw, _TOP_KEYS, "")
     n = r.integer(raw, "n", lo=1)
     seed = r.integer(raw, "seed", lo=0)
