@@ -39,9 +39,6 @@ __all__ = ["BACKENDS", "Backend", "backend", "state_derivative", "rk4_step", "fo
 #: The names :func:`backend` accepts, the values of every ``dynamics=`` option.
 BACKENDS: tuple[str, ...] = ("fast", "reference")
 
-# ``fast.reduced_model`` is the fast path's name for it (``reduced_model_fast`` before).
-_fast_reduced_model = getattr(fast, "reduced_model", None) or fast.reduced_model_fast
-
 
 class Backend(NamedTuple):
     """What a simulator or optimiser calls, from one implementation.
@@ -196,7 +193,7 @@ _TABLE = {
         rk4_rows=_rk4_rows_fast,
         forward_dynamics=fast.forward_dynamics,
         inverse_dynamics=fast.inverse_dynamics,
-        reduced_model=_fast_reduced_model,
+        reduced_model=fast.reduced_model,
         jacobian_p=fast.passive_constraint_jacobian,
         loop_residual=fast.loop_residual,
         singularity_measure=fast.singularity_measure,

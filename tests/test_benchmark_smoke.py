@@ -1,4 +1,4 @@
-"""Issue 6: the benchmark's ``--quick`` mode runs end to end in CI, every key of its JSON
+"""The benchmark's ``--quick`` mode runs end to end in CI, every key of its JSON
 present (null where quick skips it).  No timing is asserted (speed is measured by the
 benchmark, not by tests); accuracy is: the fast path's forward dynamics equals the reference at
 the benchmark's state, and the timed rollout of the full run stays in the workspace.

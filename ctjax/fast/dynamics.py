@@ -299,7 +299,7 @@ def reduced_model(params: Params, q: jax.Array, xad: jax.Array) -> ReducedModel:
     """The reduced model (Eq. 34) ``M̃ Ẍa + bias = F̄`` at a closed ``q`` (24,).
 
     Same meaning as :func:`ctjax.dynamics.reduced_model` (and
-    :func:`ctjax.virtual_work.reduced_model_fast`): ``M_tilde`` (6, 6),
+    :func:`ctjax.virtual_work.reduced_model_virtual_work`): ``M_tilde`` (6, 6),
     ``bias = S̃Ẋa + G̃`` (6,), ``G_tilde`` (6,), for actuator rates ``xad`` (6,).
     """
     q, xad = _col(q, xad)
@@ -311,8 +311,7 @@ def reduced_model(params: Params, q: jax.Array, xad: jax.Array) -> ReducedModel:
     return ReducedModel(M[:, :, 0], bias[:, 0], G[:, 0])
 
 
-# The former name (it clashes with ctjax.virtual_work.reduced_model_fast, another
-# implementation of the same model); kept as an alias.
+# The former name, kept as an alias for one release (CHANGELOG).
 reduced_model_fast = reduced_model
 
 
