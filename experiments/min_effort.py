@@ -8,9 +8,12 @@ b = 0.35 m to Q shifted by (+0.03, +0.02, -0.02) m with thetaQ = +0.30 rad, at r
 * ``min_effort_efforts.png`` — both solvers' efforts (IPOPT dashed);
 * ``min_effort_motion.png`` — the pose of Q and P along ctjax's optimal motion;
 * ``min_effort_convergence.png`` — cost and violation per iteration, both solvers;
-* ``min_effort.json`` — cost, violation, iterations, times of both, and the
-  re-simulation check (fine fixed-step RK4 from the start, single shooting).
+* ``min_effort.json`` — cost, violation, iterations, times of both, the cost against the
+  known optimum (full problem) and the re-simulation check (fine fixed-step RK4 from the
+  start, single shooting).
 
+``--no-ipopt`` leaves the IPOPT baseline out (the reproduction runs it so: on the full problem
+that baseline takes longer than the whole reproduction; ``benchmarks/trajopt.py`` times it).
 ``--quick`` solves the small problem of the tests (T = 0.15 s, 3 intervals) instead.
 """
 
@@ -38,6 +41,13 @@ from ctjax.optimize import (
     verify,
 )
 from ctjax.plots.optimisation import plot_convergence, plot_efforts, plot_motion
+
+# The full problem's optimum, found by ctjax's solver and reached independently by CasADi + IPOPT
+# (docs/optimisation.md, "Results"): the reproduction reports its cost against it.
+KNOWN_OPTIMUM = 6.4749834516
+# Relative agreement expected with it: the optimum is printed to 11 significant digits, and the
+# solver's stopping tolerance moves the cost by far less than that.
+KNOWN_OPTIMUM_RTOL = 1e-9
 
 SMALL = TrajOptProblem(T=0.15, n_intervals=3, dt=0.05, goal_shift=(0.01, 0.005, -0.005),
                        goal_angles=(0.0, 0.05, 0.0))
@@ -68,6 +78,10 @@ def main(argv: list[str] | None = None) -> dict:
     out = {"ctjax": {"cost": float(r.cost), "max_violation": float(r.violation),
                      "iterations": it, "compile_s": compile_s, "solve_s": solve_s,
                      "converged": bool(r.converged)}}
+    if not args.quick:
+        rel = abs(float(r.cost) - KNOWN_OPTIMUM) / KNOWN_OPTIMUM
+        out["known_optimum"] = {"cost": KNOWN_OPTIMUM, "relative_difference": rel,
+                                "agrees": bool(rel <= KNOWN_OPTIMUM_RTOL), "rtol": KNOWN_OPTIMUM_RTOL}
     U = np.asarray(r.efforts)
     others = []
     if not args.no_ipopt:

@@ -9,9 +9,15 @@ Runs every experiment in turn, each into a sub-folder of ``--output``:
   error growth and closed-loop tracking (``paper_forward.py``);
 * ``engine_validation/``: Fig. 7-8, ctjax against Pinocchio and MuJoCo along Eq. 41 and
   Eq. 42 (``engine_validation.py``);
+* ``min_effort/``: the minimum-effort motion to a goal pose solved by ctjax's optimiser through
+  the differentiable simulator: efforts, motion, convergence, cost against the known optimum
+  (``min_effort.py``, without its IPOPT baseline);
+* ``sweep_mass/``: a batch study streamed to a Zarr store, payload mass and initial error around
+  the Eq. 42 closed-loop run, tracking error and peak efforts against the mass, failures marked
+  (``sweep_mass.py``).
 
-and the others listed in ``EXPERIMENTS`` below as they exist.  ``--quick`` passes
-``--quick`` to each (coarser sampling, shorter runs).
+``--quick`` passes ``--quick`` to each (coarser sampling, shorter runs, the small optimisation
+problem).
 """
 
 from __future__ import annotations
@@ -22,12 +28,14 @@ import sys
 import time
 from pathlib import Path
 
-# (module in experiments/, sub-folder of the results)
-EXPERIMENTS: list[tuple[str, str]] = [
-    ("paper_inverse_dynamics", "inverse_dynamics"),
-    ("workspace_map", "workspace"),
-    ("paper_forward", "paper_forward"),
-    ("engine_validation", "engine_validation"),
+# (module in experiments/, sub-folder of the results, extra arguments)
+EXPERIMENTS: list[tuple[str, str, tuple[str, ...]]] = [
+    ("paper_inverse_dynamics", "inverse_dynamics", ()),
+    ("workspace_map", "workspace", ()),
+    ("paper_forward", "paper_forward", ()),
+    ("engine_validation", "engine_validation", ()),
+    ("min_effort", "min_effort", ("--no-ipopt",)),
+    ("sweep_mass", "sweep_mass", ()),
 ]
 
 
@@ -56,12 +64,12 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     failed = []
     start = time.perf_counter()
-    for module, folder in EXPERIMENTS:
+    for module, folder, extra in EXPERIMENTS:
         if args.only and module not in args.only:
             continue
         print(f"== {module} -> {args.output / folder}", flush=True)
         t0 = time.perf_counter()
-        sub = ["--output", str(args.output / folder)] + (["--quick"] if args.quick else [])
+        sub = ["--output", str(args.output / folder), *extra] + (["--quick"] if args.quick else [])
         rc = _run_one(module, sub, args.timeout)
         if rc:
             print(f"   FAILED (exit {rc})", flush=True)

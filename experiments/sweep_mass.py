@@ -8,6 +8,8 @@ platform mass ``m_Q`` over a grid (0.5x to 1.5x the paper's 1.63 kg) and perturb
 and plots, against the mass, the max tracking error and the peak efforts of every trajectory,
 failures marked.
 
+``--quick`` runs a smaller grid over a shorter horizon.
+
 Writes to --output: sweep_mass.zarr (the store), E.csv, X.csv, sweep_mass.toml (its inputs),
 sweep_mass.png and sweep_mass.csv (one row per trajectory).
 """
@@ -116,7 +118,11 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--horizon", type=float, default=2.0, help="s (default 2)")
     ap.add_argument("--dt", type=float, default=0.002, help="RK4 step in s (default 0.002, the paper pipeline's)")
     ap.add_argument("--chunk", type=int, default=44, help="trajectories per chunk (default 44)")
+    ap.add_argument("--quick", action="store_true",
+                    help="a small sweep: 5 masses x 4 initial errors over 1 s, in chunks of 10")
     args = ap.parse_args(argv)
+    if args.quick:
+        args.masses, args.per_mass, args.horizon, args.chunk = 5, 4, 1.0, 10
     ctjax.configure()
     from ctjax.io import write_table
     from ctjax.sweep import run_sweep
