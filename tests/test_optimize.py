@@ -97,6 +97,23 @@ def test_inverse_dynamics_start_reaches_the_same_optimum(params, goal, jax_solut
     assert rel < SAME_OPTIMUM, (float(r.cost), float(jax_solution.cost))
 
 
+def test_a_new_goal_reuses_the_compiled_programs(params, goal):
+    """Problems that differ only in their goal run the same compiled start point and solver
+    (the goal is traced: ``TrajOptProblem.structure``), so a new goal compiles nothing; the
+    answer reaches the new goal (its actuators by inverse kinematics)."""
+    from ctjax.optimize.guess import _initial_guess
+    from ctjax.optimize.solver import _solve_jit
+
+    solve(params, SMALL, OPTS, xa_goal=goal, init=initial_guess(params, SMALL, goal))  # compiled above
+    n_guess, n_solve = _initial_guess._cache_size(), _solve_jit._cache_size()
+    other = dataclasses.replace(SMALL, goal_shift=(0.0, 0.01, 0.0), goal_angles=(0.0, -0.04, 0.0))
+    xa = check_goal(params, other)
+    r = solve(params, other, OPTS, xa_goal=xa, init=initial_guess(params, other, xa))
+    assert (_initial_guess._cache_size(), _solve_jit._cache_size()) == (n_guess, n_solve)
+    assert bool(r.converged) and float(r.violation) <= FEASIBLE
+    np.testing.assert_allclose(np.asarray(r.nodes[-1, :6]), np.asarray(xa), atol=0)
+
+
 def test_batch_equals_one_at_a_time(params, jax_solution, goal, init, compiled):
     """A vmapped solve over goals gives each goal's unbatched answer."""
     other = dataclass_goal(params, (0.0, 0.01, 0.0), (0.0, -0.04, 0.0))

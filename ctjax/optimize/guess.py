@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import functools
+
 import jax
 import jax.numpy as jnp
 
@@ -21,7 +23,7 @@ def _quintic(tau):
     return s, ds, dds
 
 
-@public(shapes={"xa_goal": (6,)}, static_argnames=("problem", "efforts", "dynamics"))
+@public(shapes={"xa_goal": (6,)}, static_argnames=("problem", "efforts", "dynamics"), jit=False)
 def initial_guess(params: Params, problem: TrajOptProblem, xa_goal: jax.Array,
                   efforts: str = "inverse-dynamics", dynamics: str = "fast"):
     """Rest-to-rest quintic in actuator space (node states) and node efforts (jit-compiled).
@@ -35,6 +37,12 @@ def initial_guess(params: Params, problem: TrajOptProblem, xa_goal: jax.Array,
     if efforts not in ("inverse-dynamics", "zero"):
         raise ValueError(f"initial_guess: efforts must be 'inverse-dynamics' or 'zero', "
                          f"got {efforts!r}")
+    # one compiled program per problem structure: the goal is traced (TrajOptProblem.structure)
+    return _initial_guess(params, problem.structure(), jnp.asarray(xa_goal, jnp.float64), efforts, dynamics)
+
+
+@functools.partial(jax.jit, static_argnums=(1, 3, 4))
+def _initial_guess(params, problem, xa_goal, efforts, dynamics):
     be = backend(dynamics)
     n = problem.n_intervals
     x0 = start_state(params, problem)

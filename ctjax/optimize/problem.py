@@ -77,6 +77,13 @@ class TrajOptProblem:
             raise ValueError("TrajOptProblem: goal_shift and goal_angles need 3 values, "
                              "weights 6")
 
+    def structure(self) -> TrajOptProblem:
+        """This problem with its goal left out (``goal_shift``, ``goal_angles`` zeroed): the
+        static key of the compiled solver, start point and re-simulation.  The goal enters
+        those programs only as the traced goal actuators, so problems that differ in their
+        goal alone run one compiled program."""
+        return dataclasses.replace(self, goal_shift=(0.0, 0.0, 0.0), goal_angles=(0.0, 0.0, 0.0))
+
     @property
     def steps_per_interval(self) -> int:
         return int(round(self.T / self.n_intervals / self.dt))

@@ -388,7 +388,7 @@ def solve(params: Params, problem: TrajOptProblem = _PROBLEM,
         xa_goal = check_goal(params, problem)
     xa_goal = jnp.asarray(xa_goal, jnp.float64)
     init = _default_init(params, problem, xa_goal, opts.dynamics, False) if init is None else init
-    return _solve_jit(params, problem, opts, xa_goal, init)
+    return _solve_jit(params, problem.structure(), opts, xa_goal, init)
 
 
 def solve_batch(params: Params, problem: TrajOptProblem, xa_goals: jax.Array,
@@ -399,7 +399,7 @@ def solve_batch(params: Params, problem: TrajOptProblem, xa_goals: jax.Array,
     ensure_x64()
     xa_goals = jnp.asarray(xa_goals, jnp.float64)
     init = _default_init(params, problem, xa_goals, opts.dynamics, True) if init is None else init
-    return _solve_batch_jit(params, problem, opts, xa_goals, init)
+    return _solve_batch_jit(params, problem.structure(), opts, xa_goals, init)
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -471,7 +471,7 @@ def compile_solver(params: Params, problem: TrajOptProblem = _PROBLEM,
     init = tuple(jnp.asarray(a, jnp.float64) for a in init)
     fn = _solve_batch_jit if batched else _solve_jit
     t0 = time.perf_counter()
-    traced = fn.trace(params, problem, options, xa_goal, init)
+    traced = fn.trace(params, problem.structure(), options, xa_goal, init)
     t1 = time.perf_counter()
     lowered = traced.lower()
     t2 = time.perf_counter()

@@ -65,7 +65,7 @@ def segment_trajectory(params: Params, problem: TrajOptProblem, efforts, nodes, 
     home = home_configuration(params, problem.b_start, check=False)[:18]
     fk_path = _fk_path(dynamics)
     xp_nodes = fk_path(params, nodes[:, :6], home)[:, :18]
-    seg = _segments_dense_jit(params, problem, jnp.asarray(efforts), nodes, xp_nodes[:-1], dynamics)
+    seg = _segments_dense_jit(params, problem.structure(), jnp.asarray(efforts), nodes, xp_nodes[:-1], dynamics)
     X = np.concatenate([np.asarray(nodes[:1]), np.asarray(seg).reshape(-1, 12)])
     q = np.asarray(fk_path(params, jnp.asarray(X[:, :6]), home))
     t = np.linspace(0.0, problem.T, X.shape[0])
