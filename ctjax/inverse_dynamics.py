@@ -30,6 +30,7 @@ from ctjax.kinematics import (
     split_jacobian,
 )
 from ctjax.params import Params
+from ctjax.program_store import stored
 from ctjax.virtual_work import generalized_inertial_forces
 
 __all__ = [
@@ -123,7 +124,7 @@ class InverseDynamicsResult(NamedTuple):
         return self.converged & self.finite
 
 
-@partial(jax.jit, static_argnames="method")
+@partial(stored, name="inverse_dynamics_path", static_argnums=(4,))
 def _inverse_dynamics_path(params, xa, xad, xadd, method):
     sols = follow_path(params, xa)
     eff, lam = jax.vmap(lambda q, v, a: inverse_dynamics(params, q, v, a, method))(sols.q, xad, xadd)

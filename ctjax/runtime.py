@@ -18,6 +18,8 @@ makes in one line::
   in ``$CTJAX_CACHE_DIR``, else ``$XDG_CACHE_HOME/ctjax``, else ``~/.cache/ctjax``;
   ``CTJAX_CACHE_DIR=off`` turns it off.  JAX keys each entry by the program, the jax and
   jaxlib versions and the compile options, so a changed program or version compiles anew.
+  Beside it, ``programs/`` keeps ctjax's large traced programs (``jax.export``), so that a
+  new process loads them instead of tracing them again (:mod:`ctjax.program_store`).
 * **One XLA intra-op thread** (``single_thread=True``, ``PJRT_NPROC=1``).  jaxlib's CPU
   LAPACK kernels (the LU behind ``jnp.linalg.solve``, the SVD) split a large batch across
   XLA's intra-op thread pool and block the calling pool thread until the pieces finish; when
@@ -42,6 +44,8 @@ import warnings
 from pathlib import Path
 
 import jax
+
+from ctjax import program_store
 
 jax.config.update("jax_enable_x64", True)
 
@@ -113,6 +117,7 @@ def enable_compilation_cache(path: str | os.PathLike | None = None) -> Path | No
     jax.config.update("jax_compilation_cache_dir", str(folder))
     jax.config.update("jax_persistent_cache_min_compile_time_secs", MIN_COMPILE_S)
     jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
+    program_store.set_store_dir(folder / "programs")  # traced programs too (ctjax/program_store.py)
     return folder
 
 

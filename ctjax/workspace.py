@@ -50,6 +50,7 @@ import numpy as np
 from ctjax.geometry import home_configuration
 from ctjax.kinematics import inverse_kinematics, singularity_measure
 from ctjax.params import Params
+from ctjax.program_store import stored
 
 __all__ = [
     "REASONS", "REACHABLE", "NO_ASSEMBLY", "OTHER_MODE", "LIMITS", "SINGULAR",
@@ -128,13 +129,13 @@ def grid_axis(lo: float, hi: float, n: int) -> np.ndarray:
 
 
 # ------------------------------------------------------------- batched kernels
-@jax.jit
+@stored(name="workspace_ik")
 def _ik_batch(params: Params, poses: jax.Array, guesses: jax.Array):
     sol = jax.vmap(lambda p, g: inverse_kinematics(params, p, g))(poses, guesses)
     return sol.q, sol.converged
 
 
-@jax.jit
+@stored(name="workspace_cond")
 def _cond_batch(params: Params, q: jax.Array) -> jax.Array:
     return jax.vmap(lambda qq: singularity_measure(params, qq))(q)
 

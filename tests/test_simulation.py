@@ -232,7 +232,7 @@ def test_default_chunks_equal_one_at_a_time(table, start, batch4, monkeypatch, c
     monkeypatch.setitem(ctjax.backend._TABLE, "fast", backend("fast")._replace(rows_per_call=2))
     res = S.simulate(P, (table[0], U), x0=x0, dt=DT_COARSE[0], n_steps=8, max_steps=MAX_STEPS,
                      xp0=start[1], progress=True)
-    assert "chunk 2/2" in capsys.readouterr().err
+    assert "2/2 chunks" in capsys.readouterr().err
     for i in range(4):
         np.testing.assert_allclose(res.x[i], one[i].x, rtol=0, atol=ROUNDOFF)
         np.testing.assert_allclose(res.xp[i], one[i].xp, rtol=0, atol=ROUNDOFF)

@@ -41,6 +41,7 @@ from ctjax.cli._common import (
 from ctjax.geometry import ACTIVE_NAMES, COORD_NAMES, constraint_residual
 from ctjax.inverse_dynamics import follow_path
 from ctjax.io import InputError, check_output, read_header, read_table
+from ctjax.program_store import stored
 from ctjax.workspace import WORKSPACE_COND, singularity_warning
 
 COMMAND = "animate"
@@ -107,7 +108,7 @@ def read_motion(params, path: Path):
     return t, q, eff
 
 
-@jax.jit
+@stored(name="animation_residuals")
 def _residuals(params, q):
     """Max-norm loop-closure residual per row of ``q`` (T, 24), m."""
     return jax.vmap(lambda qq: jnp.max(jnp.abs(constraint_residual(params, qq))))(q)

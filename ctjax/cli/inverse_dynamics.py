@@ -34,6 +34,7 @@ from ctjax.geometry import ACTIVE_NAMES, PASSIVE_NAMES
 from ctjax.inverse_dynamics import METHODS, follow_path, inverse_dynamics
 from ctjax.io import InputError, check_output, iter_table, open_table
 from ctjax.kinematics import ACCEPT_TOL
+from ctjax.program_store import stored
 from ctjax.workspace import WORKSPACE_COND, SingularityWarning, condition_numbers
 
 COMMAND = "inverse-dynamics"
@@ -59,7 +60,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="output CSV (written only when every row succeeds)")
 
 
-@partial(jax.jit, static_argnames="method")
+@partial(stored, name="inverse_dynamics_block", static_argnums=(5,))
 def _block(params, xa, xad, xadd, guess, method):
     """One block: FK continued from ``guess`` (18,) (None: from home), then Eq. 30 / 40."""
     sols = follow_path(params, xa, guess)

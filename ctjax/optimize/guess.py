@@ -12,6 +12,7 @@ from ctjax.backend import backend
 from ctjax.geometry import home_configuration
 from ctjax.optimize.problem import TrajOptProblem, start_state
 from ctjax.params import Params
+from ctjax.program_store import stored
 
 __all__ = ["initial_guess"]
 
@@ -41,7 +42,7 @@ def initial_guess(params: Params, problem: TrajOptProblem, xa_goal: jax.Array,
     return _initial_guess(params, problem.structure(), jnp.asarray(xa_goal, jnp.float64), efforts, dynamics)
 
 
-@functools.partial(jax.jit, static_argnums=(1, 3, 4))
+@functools.partial(stored, name="initial_guess", static_argnums=(1, 3, 4))
 def _initial_guess(params, problem, xa_goal, efforts, dynamics):
     be = backend(dynamics)
     n = problem.n_intervals

@@ -18,6 +18,7 @@ from ctjax.backend import BACKENDS
 from ctjax.geometry import home_configuration
 from ctjax.kinematics import ACCEPT_TOL, inverse_kinematics
 from ctjax.params import Params
+from ctjax.program_store import stored
 from ctjax.runtime import ensure_x64
 
 __all__ = [
@@ -226,7 +227,7 @@ def check_goal(params: Params, problem: TrajOptProblem, pose_Q=None) -> jax.Arra
     return xa
 
 
-_goal_actuators_jit = jax.jit(goal_actuators, static_argnums=2)
+_goal_actuators_jit = stored(goal_actuators, name="goal_actuators", static_argnums=(2,))
 
 
 def limit_violations(params: Params, problem: TrajOptProblem, xa) -> list[str]:

@@ -54,7 +54,6 @@ from __future__ import annotations
 
 import dataclasses
 import functools
-import time
 from typing import NamedTuple
 
 import jax
@@ -82,6 +81,7 @@ from ctjax.optimize.transcription import (
     unpack,
 )
 from ctjax.params import Params
+from ctjax.program_store import stored
 from ctjax.runtime import ensure_x64
 
 __all__ = ["ACTIVE_TOL", "ACTIVE_WINDOW", "solve", "solve_batch", "compile_solver", "CompiledSolver"]
@@ -358,9 +358,10 @@ def _solve_core(params, problem, opts, xa_goal, init):
 
 
 _PROBLEM, _OPTIONS = TrajOptProblem(), SolverOptions()  # the defaults (frozen)
-_solve_jit = jax.jit(_solve_core, static_argnums=(1, 2))
-_solve_batch_jit = jax.jit(jax.vmap(_solve_core, in_axes=(None, None, None, 0, 0)),
-                           static_argnums=(1, 2))
+# jit-compiled, the traced programs kept on disk (ctjax/program_store.py)
+_solve_jit = stored(_solve_core, name="solver", static_argnums=(1, 2))
+_solve_batch_jit = stored(jax.vmap(_solve_core, in_axes=(None, None, None, 0, 0)), name="solver_batch",
+                          static_argnums=(1, 2))
 
 
 def _default_init(params, problem, xa_goal, dynamics, batched):
@@ -412,7 +413,8 @@ class CompiledSolver:
     batch axis when ``batched``); it returns a :class:`TrajOptResult` without compiling
     again.  ``init`` and ``xa_goal``: the example inputs (the defaults of a call).
 
-    Timings (s, wall clock): ``trace_s`` tracing the Python program to a jaxpr,
+    Timings (s, wall clock): ``trace_s`` tracing the Python program to a jaxpr (or loading
+    it, traced by an earlier process, from the program store: :mod:`ctjax.program_store`),
     ``lower_s`` lowering it to StableHLO, ``xla_s`` XLA's compile (or the on-disk cache's
     load, ``ctjax.configure``), ``compile_s`` their sum.
     """
@@ -470,11 +472,5 @@ def compile_solver(params: Params, problem: TrajOptProblem = _PROBLEM,
         init = _default_init(params, problem, xa_goal, options.dynamics, batched)
     init = tuple(jnp.asarray(a, jnp.float64) for a in init)
     fn = _solve_batch_jit if batched else _solve_jit
-    t0 = time.perf_counter()
-    traced = fn.trace(params, problem.structure(), options, xa_goal, init)
-    t1 = time.perf_counter()
-    lowered = traced.lower()
-    t2 = time.perf_counter()
-    compiled = lowered.compile()
-    t3 = time.perf_counter()
-    return CompiledSolver(problem, options, batched, xa_goal, init, t1 - t0, t2 - t1, t3 - t2, compiled)
+    compiled, trace_s, lower_s, xla_s = fn.aot(params, problem.structure(), options, xa_goal, init)
+    return CompiledSolver(problem, options, batched, xa_goal, init, trace_s, lower_s, xla_s, compiled)

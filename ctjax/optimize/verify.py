@@ -14,6 +14,7 @@ from ctjax.geometry import home_configuration
 from ctjax.optimize.problem import TrajOptProblem, start_state
 from ctjax.optimize.transcription import substep_efforts
 from ctjax.params import Params
+from ctjax.program_store import stored
 from ctjax.simulation import STATUS_NAMES, rollout_adaptive
 
 __all__ = ["segment_trajectory", "verify"]
@@ -51,7 +52,7 @@ def _segments_dense(params, problem, efforts, nodes, xp_nodes, dynamics):
     return jax.vmap(one)(nodes[:-1], xp_nodes, efforts[:-1], efforts[1:])
 
 
-_segments_dense_jit = jax.jit(_segments_dense, static_argnums=(1, 5))
+_segments_dense_jit = stored(_segments_dense, name="segments_dense", static_argnums=(1, 5))
 
 
 def segment_trajectory(params: Params, problem: TrajOptProblem, efforts, nodes, dynamics: str = "fast"):
@@ -105,5 +106,5 @@ def verify(params: Params, problem: TrajOptProblem, efforts, xa_goal, pose_goal,
             "max_limit_excess": float(excess), "kinematics_ok": bool(res.ok)}
 
 
-_adaptive_jit = jax.jit(lambda p, x0, xp0, tt, tu, to, rtol, atol: rollout_adaptive(
-    p, x0, xp0, tt, tu, to, rtol=rtol, atol=atol, cond_max=None), static_argnums=(6, 7))
+_adaptive_jit = stored(lambda p, x0, xp0, tt, tu, to, rtol, atol: rollout_adaptive(
+    p, x0, xp0, tt, tu, to, rtol=rtol, atol=atol, cond_max=None), name="verify_adaptive", static_argnums=(6, 7))

@@ -24,6 +24,7 @@ from matplotlib.ticker import MaxNLocator
 from ctjax.geometry import body_poses, joint_points
 from ctjax.io import atomic_path
 from ctjax.params import Params
+from ctjax.program_store import stored
 
 __all__ = [
     "RobotGeometry", "robot_geometry", "to_plot", "from_plot", "RobotArtists",
@@ -63,7 +64,7 @@ class RobotGeometry(NamedTuple):
     points: dict[str, np.ndarray]
 
 
-@jax.jit
+@stored(name="robot_drawing")
 def _kinematics(params: Params, q: jax.Array):
     # jitted once: an animation calls this per frame
     return joint_points(params, q), body_poses(params, q).R

@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import functools
 import math
-import sys
 import warnings
 from typing import Any, NamedTuple
 
@@ -22,7 +21,9 @@ import jax.numpy as jnp
 
 from ctjax._api import public
 from ctjax.backend import Backend, backend
+from ctjax.console import progress as progress_bar
 from ctjax.params import Params
+from ctjax.program_store import stored
 from ctjax.runtime import ensure_x64
 from ctjax.simulation.fixed import rollout, rollout_rows
 from ctjax.simulation.inputs import Feedback, default_x0, initial_state
@@ -104,8 +105,8 @@ def initial_states(params, be: Backend, B: int, x0, xp0) -> tuple[jax.Array, jax
 @functools.cache
 def _batched_fk(params_batched: bool, dynamics: str):
     fk = backend(dynamics).forward_kinematics
-    return jax.jit(jax.vmap(lambda p, x: fk(p, x[:6]).xp,
-                            in_axes=(0 if params_batched else None, 0)))
+    return stored(jax.vmap(lambda p, x: fk(p, x[:6]).xp, in_axes=(0 if params_batched else None, 0)),
+                  name="initial_fk", key=(params_batched, dynamics))
 
 
 # ----------------------------------------------------------------- chunk plan
@@ -161,25 +162,28 @@ def _batched_rollout(axes: tuple, feedback, max_steps, block, cond_max, dynamics
     rollout instead."""
     kw = dict(feedback=feedback, max_steps=max_steps, block=block, cond_max=cond_max,
               dynamics=dynamics)
+    key = (axes, feedback, max_steps, block, cond_max, dynamics)  # a feedback law's closure: plain jit
     if axes[0] is None:
         def rows(params, x0, xp0, table_u, fb_args, table_t, dt, n_steps, t0):
             return rollout_rows(params, x0, xp0, table_t, (table_u, fb_args), axes[3:], dt,
                                 n_steps, t0, **kw)
 
-        return jax.jit(rows)
+        return stored(rows, name="rollout", key=key)
 
     def one(params, x0, xp0, table_u, fb_args, table_t, dt, n_steps, t0):
         return rollout(params, x0, xp0, table_t, table_u, dt, n_steps, fb_args, t0, **kw)
 
     out_axes = SimulationResult(None, 0, 0, 0, 0, 0, 0, 0)
-    return jax.jit(jax.vmap(one, in_axes=(*axes, None, None, None, None), out_axes=out_axes))
+    return stored(jax.vmap(one, in_axes=(*axes, None, None, None, None), out_axes=out_axes),
+                  name="rollout_params", key=key)
 
 
 def run_chunks(fn, plan: ChunkPlan, B: int, batched_args: list, axes: tuple, shared: tuple,
-               mesh=None, progress: bool = False) -> list[SimulationResult]:
+               mesh=None, progress_on: bool = False) -> list[SimulationResult]:
     """Call ``fn(*batched_args_chunk, *shared)`` on each chunk of rows (padded to the
     chunk, sharded over ``mesh``); returns the chunks' results, trimmed to their rows."""
     outs = []
+    bar = progress_bar(plan.n_chunks, f"simulate ({B} trajectories)", "chunks", enabled=progress_on)
     for c in range(plan.n_chunks):
         lo, hi = c * plan.chunk, min((c + 1) * plan.chunk, B)
         args = [_pad_to(_take(a, slice(lo, hi)), plan.chunk) if ax == 0 else a
@@ -193,10 +197,10 @@ def run_chunks(fn, plan: ChunkPlan, B: int, batched_args: list, axes: tuple, sha
         out = fn(*args, *shared)
         m = hi - lo
         outs.append(jax.tree.map(lambda a, m=m: a[:m], out._replace(t=out.t[None])))
-        if progress:
+        if progress_on:
             jax.block_until_ready(outs[-1].x)
-            print(f"\rsimulate: chunk {c + 1}/{plan.n_chunks} ({hi}/{B} trajectories)",
-                  end="" if c + 1 < plan.n_chunks else "\n", file=sys.stderr, flush=True)
+            bar.update(1)
+    bar.close()
     return outs
 
 
@@ -299,5 +303,5 @@ def simulate(
             "deadlock (a call that never returns); the default dynamics='fast' calls none",
             RuntimeWarning, stacklevel=2)
     outs = run_chunks(fn, plan, B, [params, x0, xp0, table_u, feedback_args], axes,
-                      (table_t, dt, n_steps, t0), mesh=mesh, progress=progress)
+                      (table_t, dt, n_steps, t0), mesh=mesh, progress_on=progress)
     return _assemble(outs)

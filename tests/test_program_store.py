@@ -1,0 +1,114 @@
+"""The on-disk store of traced programs (ctjax/program_store.py): a stored program gives the plain
+jit's answer, a later process loads it instead of tracing, and a damaged, stale or unstorable
+entry falls back to tracing, never to a wrong answer or a crash."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import ctjax
+from ctjax import program_store
+from ctjax.optimize.problem import _goal_actuators_jit, goal_actuators
+
+# The stored program is the plain jit's StableHLO, compiled by the same XLA: equal to round-off
+# (in practice bit for bit; the bound leaves room for a different fusion order).
+SAME_PROGRAM = 1e-14
+
+POSE = jnp.array([0.01, 0.33, 0.005, 0.0, 0.05, 0.0])  # a reachable pose of Q (m, rad)
+
+
+@pytest.fixture
+def store(tmp_path):
+    """A store folder of its own, and the in-process memo emptied (as in a new process)."""
+    old = program_store.store_dir()
+    program_store.set_store_dir(tmp_path)
+    _goal_actuators_jit._memo.clear()
+    yield tmp_path
+    _goal_actuators_jit._memo.clear()
+    program_store.set_store_dir(old)
+
+
+@pytest.fixture
+def traces(monkeypatch):
+    """How often the stored function's Python body runs (it is traced) from here on."""
+    count = {"n": 0}
+    body = _goal_actuators_jit._fn
+
+    def counting(*args):
+        count["n"] += 1
+        return body(*args)
+
+    monkeypatch.setattr(_goal_actuators_jit, "_fn", counting)
+    return count
+
+
+def _expected(params):
+    return jax.jit(goal_actuators, static_argnums=2)(params, POSE, 0.35)
+
+
+def _close(a, b):
+    for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b), strict=True):
+        np.testing.assert_allclose(np.asarray(x), np.asarray(y), rtol=SAME_PROGRAM, atol=SAME_PROGRAM)
+
+
+def test_stored_program_is_loaded_not_traced(store, params, traces):
+    want = _expected(params)
+    got = _goal_actuators_jit(params, POSE, 0.35)  # traced, exported, written
+    files = list(store.glob("goal_actuators-*.jaxexport"))
+    assert len(files) == 1
+    _close(got, want)
+    assert type(got[1]) is type(want[1])  # the output's named tuple is rebuilt
+    assert traces["n"] == 1
+    _goal_actuators_jit._memo.clear()  # a new process: only the file is left
+    again = _goal_actuators_jit(params, POSE, 0.35)
+    assert traces["n"] == 1, "the stored program was traced again"
+    _close(again, want)
+
+
+def test_damaged_or_stale_entry_is_traced_again(store, params, traces):
+    want = _expected(params)
+    _goal_actuators_jit(params, POSE, 0.35)
+    (path,) = store.glob("goal_actuators-*.jaxexport")
+    good = path.read_bytes()
+    for damage in (good[: len(good) // 2], b"garbage", good.replace(b'"jax":', b'"jax_":', 1)):
+        path.write_bytes(damage)
+        _goal_actuators_jit._memo.clear()
+        before = traces["n"]
+        got = _goal_actuators_jit(params, POSE, 0.35)
+        assert traces["n"] == before + 1  # not loaded: traced again
+        _close(got, want)
+        assert path.read_bytes() != damage  # and written anew
+
+
+def test_transformed_or_unstable_keys_run_the_plain_jit(store, params):
+    """Under ``jax.vmap`` (tracer arguments) and with a static key printed with an address, no
+    program is stored, and the answers are the plain jit's."""
+    poses = jnp.stack([POSE, POSE.at[0].set(-0.01)])
+    batched = jax.vmap(lambda q: _goal_actuators_jit(params, q, 0.35)[0])(poses)
+    for q, xa in zip(poses, batched, strict=True):
+        _close(xa, jax.jit(goal_actuators, static_argnums=2)(params, q, 0.35)[0])
+    odd = program_store.stored(lambda p, q, f: goal_actuators(p, q)[0], name="odd", static_argnums=(2,))
+    _close(odd(params, POSE, object()), _expected(params)[0])
+    assert list(store.glob("*.jaxexport")) == []
+
+
+def test_read_only_store_still_answers(store, params, monkeypatch):
+    """A store that cannot be written (a read-only cache) leaves the program in memory."""
+    def refuse(*a, **k):
+        raise PermissionError("read-only")
+
+    monkeypatch.setattr(program_store, "_write", refuse)
+    _close(_goal_actuators_jit(params, POSE, 0.35), _expected(params))
+    assert list(store.glob("*.jaxexport")) == []
+
+
+def test_configure_puts_the_store_beside_the_cache(tmp_path, monkeypatch):
+    old_store, old_cache = program_store.store_dir(), jax.config.jax_compilation_cache_dir
+    monkeypatch.setenv("CTJAX_CACHE_DIR", str(tmp_path / "cache"))
+    try:
+        assert ctjax.runtime.enable_compilation_cache() == tmp_path / "cache"
+        assert program_store.store_dir() == tmp_path / "cache" / "programs"
+    finally:  # the suite's own cache again
+        program_store.set_store_dir(old_store)
+        jax.config.update("jax_compilation_cache_dir", old_cache)
