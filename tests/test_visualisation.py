@@ -27,7 +27,7 @@ from ctjax.cli import main as cli_main  # noqa: E402
 from ctjax.geometry import constraint_residual  # noqa: E402
 from ctjax.inverse_dynamics import follow_path  # noqa: E402
 from ctjax.plots.animation import frame_indices  # noqa: E402
-from ctjax.plots.robot import draw_robot, from_plot, robot_geometry  # noqa: E402
+from ctjax.plots.robot import LEGEND, draw_robot, from_plot, robot_geometry  # noqa: E402
 from ctjax.workspace import (  # noqa: E402
     NO_ASSEMBLY,
     REACHABLE,
@@ -127,6 +127,44 @@ def test_drawing_at_home_matches_model_md(params):
     draw_robot(ax, params, q)
     (plat,) = [c for c in ax.collections if c.get_gid() == "C"]
     np.testing.assert_allclose(np.asarray(plat._offsets3d[2]), ref["C"][:, 1], atol=HOME_TOL)
+    plt.close(fig)
+
+
+def test_drawing_legend_names_every_body_and_labels_the_planes(params):
+    q = solve_fk(params, np.array(XA_TILTED))
+    fig = plt.figure()
+    ax = fig.add_subplot(projection="3d")
+    art = draw_robot(ax, params, q)
+    leg = ax.get_legend()
+    texts = [t.get_text() for t in leg.get_texts()]
+    # every body of the body table (docs/conventions.md) is named by exactly one entry
+    for body in ctjax.robot.BODIES:
+        tag = f"(bodies {body.name})" if body.per_leg else f"(body {body.name})"
+        assert sum(tag in t for t in texts) == 1, (tag, texts)
+    assert any("plane P" in t for t in texts) and any("platform Q" in t for t in texts)
+    assert any("beta" in t for t in texts) and any("b_i" in t for t in texts)  # the actuators
+    # each entry is drawn in the colour of the part it names
+    lines = {ln.get_gid(): ln for ln in ax.lines}
+    marks = {c.get_gid(): c for c in ax.collections if c.get_gid()}
+    entries = {label: (part, joints) for label, part, joints, _ in LEGEND}
+    for h, text in zip(leg.legend_handles, texts, strict=True):
+        part, joints = entries[text]
+        if part is not None:
+            ln = lines.get(part + "_1", lines.get(part))
+            assert matplotlib.colors.same_color(h.get_color(), ln.get_color()), text
+            assert h.get_linewidth() == ln.get_linewidth(), text
+        if joints is not None:
+            assert matplotlib.colors.same_color(h.get_markerfacecolor(),
+                                                marks[joints].get_facecolor()[0]), text
+    # the labels P and Q sit at their own plane: its height, near its centre (q[6:9], q[0:3])
+    for q_k in (q, np.asarray(ctjax.home_configuration(params, 0.35))):
+        art.update(q_k)
+        for name, centre in (("P", q_k[6:9]), ("Q", q_k[0:3])):
+            (txt,) = [t for t in ax.texts if t.get_gid() == "label_" + name]
+            assert txt.get_text() == name
+            pos = from_plot(np.asarray(txt.get_position_3d()))
+            assert abs(pos[1] - centre[1]) < GEOM_TOL
+            assert np.linalg.norm(pos - centre) < 0.1  # m; P and Q are > 0.3 m apart
     plt.close(fig)
 
 

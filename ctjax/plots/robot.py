@@ -27,7 +27,7 @@ from ctjax.params import Params
 
 __all__ = [
     "RobotGeometry", "robot_geometry", "to_plot", "from_plot", "RobotArtists",
-    "draw_robot", "plot_robot", "set_equal_limits", "STYLE",
+    "draw_robot", "plot_robot", "set_equal_limits", "STYLE", "LEGEND", "add_legend",
 ]
 
 # part name -> (colour, line width); one Line3D per part and leg (gid "name" or "name_i")
@@ -50,6 +50,20 @@ _MARKERS: dict[str, tuple[str, str, float]] = {
     "hinge_d": ("tab:green", "s", 14.0),
     "revolute": ("tab:blue", "^", 18.0),
 }
+# Legend entries: (label, drawn part (a STYLE key) or None, joint set (a _MARKERS key) or
+# None, the bodies of ctjax.robot.BODIES the entry stands for).  The base is fixed and the
+# rails are part of P, so neither is a body of the table of its own.
+LEGEND: tuple[tuple[str, str | None, str | None, tuple[str, ...]], ...] = (
+    ("base (fixed), spherical joints A_i", "base", "A", ()),
+    ("platform Q (body Q), spherical joints C_i", "platform", "C", ("Q",)),
+    ("middle plane P (body BA)", "plate", None, ("BA",)),
+    ("revolute actuators beta_i (bodies RA)", None, "revolute", ("RA",)),
+    ("rails on P", "rail", None, ()),
+    ("prismatic actuators b_i: carriages (bodies SA)", "carriage", None, ("SA",)),
+    ("upper links (bodies Lu), hinges", "upper_link", "hinge_u", ("Lu",)),
+    ("lower links (bodies Ld), hinges", "lower_link", "hinge_d", ("Ld",)),
+)
+_PLANE_LABEL_OFFSET = 0.06  # m: the labels P and Q sit this far from the plane centres, along x
 
 
 class RobotGeometry(NamedTuple):
@@ -156,6 +170,15 @@ class RobotArtists:
             u = to_plot(xyz)
             self.points[name] = ax.scatter(u[:, 0], u[:, 1], u[:, 2], color=colour,
                                            marker=marker, s=size, gid=name, depthshade=False)
+        self.labels = {}
+        for name, xyz in _label_points(q).items():
+            u = to_plot(xyz)
+            colour = STYLE[_LABELLED[name]][0]
+            self.labels[name] = ax.text(u[0], u[1], u[2], name, color=colour, fontsize=10,
+                                        fontweight="bold", ha="center", va="center", zorder=10,
+                                        gid="label_" + name,
+                                        bbox=dict(boxstyle="round,pad=0.15", fc="white",
+                                                  ec=colour, lw=0.8, alpha=0.9))
         self.geometry = geo
 
     def update(self, q: np.ndarray) -> RobotGeometry:
@@ -166,15 +189,58 @@ class RobotArtists:
         for name, xyz in geo.points.items():
             u = to_plot(xyz)
             self.points[name]._offsets3d = (u[:, 0], u[:, 1], u[:, 2])
+        for name, xyz in _label_points(q).items():
+            u = to_plot(xyz)
+            self.labels[name].set_position_3d((u[0], u[1], u[2]))
         self.geometry = geo
         return geo
 
 
-def draw_robot(ax, params: Params, q: np.ndarray, *, limits: bool = True) -> RobotArtists:
-    """Draw the robot at ``q`` (24,) into a 3D axes; equal scaling unless ``limits=False``."""
+_LABELLED = {"P": "plate", "Q": "platform"}  # label -> the drawn part whose colour it takes
+
+
+def _label_points(q: np.ndarray) -> dict[str, np.ndarray]:
+    """World positions (m) of the labels P and Q: each plane's centre (q[6:9], q[0:3])
+    moved by :data:`_PLANE_LABEL_OFFSET` along world x, off the central rail and post."""
+    q = np.asarray(q, dtype=float)
+    off = np.array([_PLANE_LABEL_OFFSET, 0.0, 0.0])
+    return {"P": q[6:9] + off, "Q": q[0:3] + off}
+
+
+def add_legend(ax, **kwargs):
+    """A legend naming the drawn bodies (:data:`LEGEND`), each entry in its part's line
+    and joint style; ``kwargs`` go to ``ax.legend``.  Returns the legend."""
+    from matplotlib.lines import Line2D
+
+    handles = []
+    for label, part, joints, _ in LEGEND:
+        style: dict = dict(ls="none")
+        if part is not None:
+            colour, width = STYLE[part]
+            style = dict(color=colour, lw=width)
+        if joints is not None:
+            colour, marker, size = _MARKERS[joints]
+            style.update(marker=marker, markersize=size ** 0.5 + 1.0, markerfacecolor=colour,
+                         markeredgecolor=colour)
+            style.setdefault("color", colour)
+        h = Line2D([], [], label=label, **style)
+        h.set_gid("legend_" + (part or joints))
+        handles.append(h)
+    opts = dict(loc="upper left", fontsize=7, framealpha=0.85)
+    opts.update(kwargs)
+    return ax.legend(handles=handles, **opts)
+
+
+def draw_robot(ax, params: Params, q: np.ndarray, *, limits: bool = True,
+               legend: bool = True) -> RobotArtists:
+    """Draw the robot at ``q`` (24,) into a 3D axes, the planes labelled P and Q; equal
+    scaling unless ``limits=False``; a legend of the bodies (:func:`add_legend`) unless
+    ``legend=False``."""
     art = RobotArtists(ax, params, q)
     if limits:
         set_equal_limits(ax, np.vstack(list(art.geometry.lines.values())))
+    if legend:
+        add_legend(ax)
     return art
 
 
@@ -186,7 +252,10 @@ def plot_robot(
     fig = plt.figure(figsize=(6.4, 6.4))
     try:
         ax = fig.add_subplot(projection="3d")
-        draw_robot(ax, params, q)
+        draw_robot(ax, params, q, legend=False)
+        add_legend(ax, loc="lower center", bbox_to_anchor=(0.5, 0.01), ncol=2, fontsize=6.5,
+                   bbox_transform=fig.transFigure, frameon=False)
+        fig.subplots_adjust(left=0.02, right=0.92, bottom=0.12, top=0.96)
         ax.view_init(elev=elev, azim=azim)
         if title:
             ax.set_title(title, fontsize=9)
