@@ -7,7 +7,8 @@ work, Eq. 40; Euler-Lagrange with multipliers, Eq. 30), and write to ``--output`
 * ``inverse_dynamics_<path>.csv``: t, Xa, efforts (virtual work), the EL-minus-VW
   difference of each effort, and the 18 reactions lam1..lam18;
 * ``efforts_<path>.png``: the six efforts over time, both formulations (Fig. 7 style);
-* ``agreement_<path>.png``: |EL - VW| / peak over time;
+* ``agreement_<path>.png``: the worst effort's |EL - VW| in % of its peak (Fig. 8's unit)
+  over time;
 * ``inverse_dynamics_summary.json``: peaks and agreement per path and effort.
 """
 
@@ -24,7 +25,7 @@ import numpy as np
 
 import ctjax
 from ctjax.io import atomic_path, write_table
-from ctjax.plots.inverse_dynamics import plot_efforts, plot_relative_error
+from ctjax.plots.inverse_dynamics import plot_agreement, plot_efforts
 from ctjax.trajectories import sample
 
 EFFORTS = ("T1", "T2", "T3", "F1", "F2", "F3")
@@ -52,8 +53,9 @@ def run_path(params: ctjax.Params, path: str, t: np.ndarray, out: Path) -> dict:
     plot_efforts(out / f"efforts_{path}.png", t,
                  {"virtual work (Eq. 40)": eff, "Euler-Lagrange (Eq. 30)": np.asarray(el.efforts)},
                  f"Actuator efforts along {label}")
-    plot_relative_error(out / f"agreement_{path}.png", t, {"|EL - VW|/peak": np.abs(diff) / peak},
-                        f"Euler-Lagrange vs virtual work along {label}")
+    plot_agreement(out / f"agreement_{path}.png", t, eff, {"|EL - VW|": np.asarray(el.efforts)},
+                   f"Euler-Lagrange (Eq. 30) vs virtual work (Eq. 40) along {label}: "
+                   "the worst effort, in % of its peak")
     return {
         "peak_abs": dict(zip(EFFORTS, peak.tolist(), strict=True)),
         "peak_T_Nm": float(peak[:3].max()),

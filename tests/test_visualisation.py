@@ -353,3 +353,87 @@ def test_condition_number_matches_finite_differences(params):
     with warnings.catch_warnings():
         warnings.simplefilter("error", SingularityWarning)
         singularity_warning(params, q[None], 2.0 * ref)
+
+
+# -------------------------------------------------- Fig. 10-12 and agreement figures
+def _synthetic_check(stopped: bool):
+    """A PaperCheck with known errors: closed loop 1e-9 (1 + sin t) off the desired motion
+    (exact at t = 0), open loop 1e-12 exp(10 t) off it up to t_stop = 1.5 s (then, as a
+    failed run does, it repeats its last good row)."""
+    from ctjax.paper import PaperCheck
+    from ctjax.simulation import SimulationResult
+
+    t = np.linspace(0.0, 2.0, 101)
+    desired = np.sin(t[:, None] + np.arange(24)[None] / 5.0)
+    e_cl = 1e-9 * (1.0 + np.sin(t))
+    e_cl[0] = 0.0
+    valid = t <= 1.5 if stopped else np.ones_like(t, bool)
+    e_ol = 1e-12 * np.exp(10.0 * t)
+    last = int(np.nonzero(valid)[0][-1])
+    ol_xp = desired[:, :18] + e_ol[:, None]
+    ol_xp[last + 1:] = ol_xp[last]
+
+    def result(xp, ok):
+        n = len(t)
+        return SimulationResult(t, np.zeros((n, 12)), xp, np.zeros(n), ok, np.int32(0 if ok.all() else 2),
+                                t[ok][-1], n - 1)
+
+    efforts = 10.0 * np.cos(t[:, None] + np.arange(6)[None])
+    summary = {"agreement_tol": 1e-3, "open_loop_status": "kinematics_not_converged" if stopped else "ok",
+               "open_loop_stop_s": float(t[last])}
+    check = PaperCheck(t, desired, efforts, result(ol_xp, valid),
+                       result(desired[:, :18] + e_cl[:, None], np.ones_like(t, bool)),
+                       efforts + 1e-4 * e_cl[:, None] / 1e-9, None, None, summary)
+    return check, e_cl, np.where(valid, e_ol, np.nan)
+
+
+@pytest.mark.parametrize("stopped", [True, False])
+def test_tracking_error_panels_show_the_errors_on_log_axes_and_the_open_loop_stop(stopped):
+    from ctjax.plots.simulation import _efforts_figure, _link_angles_figure, _planes_figure
+
+    check, e_cl, e_ol = _synthetic_check(stopped)
+    for build, names in ((_link_angles_figure, ["au1", "au2", "au3", "ad1", "ad2", "ad3"]),
+                         (_planes_figure, list(ctjax.PASSIVE_NAMES[:12]))):
+        fig = build(check)
+        lines = {ln.get_gid(): (ax, ln) for ax in fig.axes for ln in ax.lines if ln.get_gid()}
+        for name in names:
+            for key, ref in (("error_closed_loop_", e_cl), ("error_open_loop_", e_ol)):
+                ax, ln = lines[key + name]
+                assert ax.get_yscale() == "log"
+                y = np.asarray(ln.get_ydata(), float)
+                shown = np.isfinite(y)
+                assert np.all(y[shown] > 0)  # only positive errors reach the log axis
+                np.testing.assert_array_equal(shown, np.isfinite(ref) & (ref > 0))
+                # |sim - desired|: (d + e) - d carries the round-off of d (|d| <= 1): ~1e-16
+                np.testing.assert_allclose(y[shown], ref[shown], rtol=1e-6, atol=1e-15)
+        stops = [ln for ax in fig.axes for ln in ax.lines if ln.get_gid() == "open_loop_stop"]
+        title = fig._suptitle.get_text()
+        if stopped:
+            assert len(stops) == len(fig.axes)  # every panel marks it
+            assert all(np.allclose(ln.get_xdata(), 1.5) for ln in stops)
+            assert "kinematics_not_converged" in title and "1.5 s" in title
+        else:
+            assert not stops and "status ok" in title
+        plt.close(fig)
+    fig = _efforts_figure(check)
+    pd = [ln for ax in fig.axes for ln in ax.lines if (ln.get_gid() or "").startswith("pd_share_")]
+    assert len(pd) == 6 and all(ln.axes.get_yscale() == "log" for ln in pd)
+    np.testing.assert_allclose(pd[0].get_ydata()[1:], 1e-4 * e_cl[1:] / 1e-9, rtol=1e-6, atol=1e-14)
+    plt.close(fig)
+
+
+def test_agreement_envelope_is_the_worst_effort_in_percent_of_its_peak(tmp_path):
+    from ctjax.bridges import percent_of_peak
+    from ctjax.plots.inverse_dynamics import ROUND_OFF_PCT, agreement_envelope, plot_agreement
+
+    t = np.linspace(0.0, 1.0, 11)
+    ref = np.stack([np.sin(t + k) * (k + 1) for k in range(6)], axis=1)
+    other = ref.copy()
+    other[3, 4] += 1e-6 * np.abs(ref[:, 4]).max()  # 1e-4 % of F2's peak at one time
+    env = agreement_envelope(ref, other)
+    np.testing.assert_allclose(env, percent_of_peak(ref, other).max(axis=1))  # Fig. 8's unit
+    assert env[3] == pytest.approx(1e-4, rel=1e-9) and np.all(np.delete(env, 3) == 0.0)
+    assert ROUND_OFF_PCT == pytest.approx(100 * 2.0**-53)
+    out = plot_agreement(tmp_path / "agreement.png", t, ref, {"a": other}, "synthetic")
+    im = np.asarray(Image.open(out).convert("L"))
+    assert im.min() < 80 and im.max() > 240

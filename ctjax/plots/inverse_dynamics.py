@@ -1,5 +1,5 @@
 """Figures of efforts along a motion (the paper's Fig. 7 style) and of the agreement
-between the two inverse-dynamics formulations."""
+between the two inverse-dynamics formulations (in % of each effort's peak, Fig. 8's unit)."""
 
 from __future__ import annotations
 
@@ -9,6 +9,8 @@ import matplotlib.pyplot as plt
 import numpy as np
 
 from ctjax.io import atomic_path
+
+__all__ = ["EFFORT_LABELS", "ROUND_OFF_PCT", "plot_efforts", "agreement_envelope", "plot_agreement"]
 
 EFFORT_LABELS = ("T1 (N m)", "T2 (N m)", "T3 (N m)", "F1 (N)", "F2 (N)", "F3 (N)")
 
@@ -38,20 +40,43 @@ def plot_efforts(
     return Path(path)
 
 
-def plot_relative_error(
-    path: str | Path, t: np.ndarray, errors: dict[str, np.ndarray], title: str
+ROUND_OFF_PCT = 100.0 * float(np.finfo(float).eps) / 2.0  # % : unit round-off of float64
+
+
+def agreement_envelope(reference: np.ndarray, other: np.ndarray) -> np.ndarray:
+    """``max_k 100 |other_k − reference_k| / peak_k`` (T,), in % of each effort's peak
+    ``peak_k = max_t |reference_k|`` (the unit of Fig. 8, ``ctjax.bridges.percent_of_peak``):
+    the worst of the six efforts at each time."""
+    reference, other = np.asarray(reference, float), np.asarray(other, float)
+    peak = np.abs(reference).max(axis=0)
+    return (100.0 * np.abs(other - reference) / peak).max(axis=1)
+
+
+def plot_agreement(
+    path: str | Path, t: np.ndarray, reference: np.ndarray, others: dict[str, np.ndarray],
+    title: str,
 ) -> Path:
-    """|difference| / peak of each effort over time (log scale); ``errors`` label -> (T, 6)."""
+    """One envelope per formulation: :func:`agreement_envelope` of each ``others`` (label ->
+    efforts (T, 6)) against ``reference`` (T, 6) over time ``t`` (T,) s, in % of each
+    effort's peak, log scale.  Values below the float64 unit round-off
+    (:data:`ROUND_OFF_PCT`, exact agreement included) are drawn at it, as the legend says."""
     fig, ax = plt.subplots(figsize=(9, 4.5))
-    for label, err in errors.items():
-        err = np.asarray(err)
-        for k in range(6):
-            ax.semilogy(t, np.maximum(err[:, k], 1e-18), lw=1.0, label=f"{label} {EFFORT_LABELS[k].split()[0]}")
+    top = ROUND_OFF_PCT
+    for label, eff in others.items():
+        env = agreement_envelope(reference, eff)
+        below = env < ROUND_OFF_PCT
+        ax.semilogy(t, np.maximum(env, ROUND_OFF_PCT), lw=1.1,
+                    label=f"{label}: max over T1..F3 (max {env.max():.2g} %; "
+                          f"{int(below.sum())} of {len(env)} samples below the floor)")
+        top = max(top, float(env.max()))
+    ax.axhline(ROUND_OFF_PCT, color="0.4", ls=":", lw=1,
+               label=f"floor: float64 unit round-off, {ROUND_OFF_PCT:.2g} %")
+    ax.set_ylim(ROUND_OFF_PCT / 3, max(top * 3, ROUND_OFF_PCT * 300))
     ax.set_xlabel("t (s)")
-    ax.set_ylabel("|difference| / peak |effort|")
+    ax.set_ylabel("|difference| (% of each effort's peak)")
     ax.grid(alpha=0.3, which="both")
-    ax.legend(fontsize=7, ncol=3)
-    ax.set_title(title)
+    ax.legend(fontsize=8, loc="upper left")
+    ax.set_title(title, fontsize=10)
     fig.tight_layout()
     with atomic_path(path) as tmp:
         fig.savefig(tmp, dpi=110)
