@@ -18,8 +18,11 @@ Outputs in ``--output`` (default ``results/engine_validation``):
 * ``agreement.csv`` — engine × path × effort: max and RMS error, % of peak;
 * ``convergence.csv`` — the convergence runs;
 
-and the agreement table is printed.  MuJoCo's errors skip the servo's start-up
-transient (the first ``--settle`` s: the run starts with zero effort).  MuJoCo needs
+and the agreement table is printed.  Each MuJoCo run starts its servos at MuJoCo's own
+effort for the path's acceleration at t = 0 (``track_path(..., hold_start=True)``), so the
+recorded efforts start on the path's instead of rising from zero; MuJoCo's errors still skip
+the first ``--settle`` s, where what is left of the servo's start-up transient decays (0.013 %
+of each effort's peak at t = 0 along Eq. 41, from MuJoCo's soft closures).  MuJoCo needs
 slightly changed inertias (``mujoco_bridge.adjust_inertia``); its error is given both
 against ctjax on the paper's inertias (``mujoco``) and on the adjusted ones
 (``mujoco (same inertias)``), and the change itself as ``inertia adjustment``.
@@ -79,7 +82,7 @@ def run_path(name: str, params, adjusted, robot, args, t_end: float) -> dict:
     q0 = np.asarray(follow_path(params, np.asarray(path(0.0))[None]).check("start").q[0])
     t0 = time.perf_counter()
     mj = mjb.track_path(params, path, t_end, timestep=args.timestep, omega=args.omega,
-                        q0=q0, record_every=every)
+                        q0=q0, record_every=every, hold_start=True)
     t_mj = time.perf_counter() - t0
     s = sample(path, mj.t)
     ref = ctjax.inverse_dynamics_path(params, s.xa, s.xad, s.xadd)
@@ -124,7 +127,7 @@ def convergence(params, adjusted, args, t_end: float) -> list[dict]:
     for omega, dt in runs:
         every = max(1, int(round(1e-3 / dt)))
         mj = mjb.track_path(params, PATHS["eq41"], t_end, timestep=dt, omega=omega,
-                            record_every=every)
+                            record_every=every, hold_start=True)
         s = sample("eq41", mj.t)
         ref = np.asarray(ctjax.inverse_dynamics_path(adjusted, s.xa, s.xad, s.xadd).efforts)
         ok = mj.t >= CONVERGENCE_SETTLE

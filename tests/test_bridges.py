@@ -18,7 +18,7 @@ import numpy as np
 import pytest
 
 import ctjax
-from ctjax.bridges import agreement
+from ctjax.bridges import agreement, percent_of_peak
 from ctjax.bridges import mujoco_bridge as mjb
 from ctjax.bridges import pinocchio_bridge as pnb
 from ctjax.trajectories import PATHS, sample
@@ -36,6 +36,11 @@ FD_RTOL = 1e-9        # relative: KKT solve vs ctjax's null-space reduction (con
 # docs/validation.md); the bound is 4x that, and 10x tighter than 0.01 %, the agreement the paper
 # reports against Simscape.
 MUJOCO_PCT = 1e-3
+# The same run started at MuJoCo's own effort for the path's acceleration (hold_start): at
+# t = 0 its closures are soft (solimp 0.9999 carries 1 - 1e-4 of the constraint force until
+# they deflect), measured 0.013 % of the 10 s peaks, 0.048 % of the 0.2 s ones at the first
+# record; the bound is 2x that, against 100 % (zero effort) without hold_start.
+MUJOCO_START_PCT = 0.1
 
 
 def _other_params() -> ctjax.Params:
@@ -294,6 +299,23 @@ def test_mujoco_servo_efforts_along_eq41():
     mx, _ = agreement(ref[settled], run.efforts[settled])
     assert mx.max() < MUJOCO_PCT, mx
     assert run.closure[settled].max() < 1e-8
+
+
+def test_mujoco_servo_started_at_its_own_effort_has_no_start_up_jump():
+    """hold_start: from the first step the recorded efforts are ctjax's (same inertias)
+    within MUJOCO_START_PCT, and after 10 ms within the settled bound MUJOCO_PCT."""
+    params = PARAMS["paper"]
+    adjusted = mjb.adjusted_params(params)
+    run = mjb.track_path(params, PATHS["eq41"], 0.205, timestep=1e-4, omega=5000.0,
+                         record_every=50, hold_start=True)
+    s = sample("eq41", run.t)
+    ref = np.asarray(ctjax.inverse_dynamics_path(adjusted, s.xa, s.xad, s.xadd).efforts)
+    pe = percent_of_peak(ref, run.efforts)
+    assert pe[0].max() < MUJOCO_START_PCT, pe[0]
+    assert pe.max() < MUJOCO_START_PCT, pe.max(axis=0)
+    settled = run.t >= 0.01
+    assert pe[settled].max() < MUJOCO_PCT, pe[settled].max(axis=0)
+    assert run.closure.max() < 1e-8
 
 
 def test_track_path_refuses_unstable_gains():

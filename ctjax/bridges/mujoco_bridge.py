@@ -48,7 +48,7 @@ from ctjax.robot import ACTIVE_NAMES, COORD_NAMES, LEG_ANGLES
 __all__ = [
     "MIN_MOMENT", "adjust_inertia", "adjusted_params", "build_mjcf", "load_model",
     "to_mujoco_qpos", "from_mujoco_qpos", "closure_residual", "TrackingResult",
-    "track_path", "closed_loop_inertia", "to_ctjax_frame", "ROOT_BODY", "CAMERA",
+    "track_path", "start_effort", "closed_loop_inertia", "to_ctjax_frame", "ROOT_BODY", "CAMERA",
 ]
 
 _MAX_OMEGA_DT = 0.6  # measured: omega dt = 0.5 is stable, 0.8 diverges (RK4, held efforts)
@@ -445,6 +445,7 @@ def track_path(
     feedforward=None,
     q0=None,
     record_every: int = 1,
+    hold_start: bool = False,
     **options,
 ) -> TrackingResult:
     """Drive the active joints along ``path`` with stiff PD servos, as Simscape's
@@ -468,6 +469,12 @@ def track_path(
       q0: closed start configuration (24,), ctjax order, on the path at t = 0; by
         default the ``home`` keyframe (both paper paths start there when b(0) = 0.35).
       record_every: keep one step in this many.
+      hold_start: add to the efforts, over the whole run, the constant ``u₀`` (6,) with which
+        MuJoCo's own model follows the path's acceleration at ``t = 0``
+        (:func:`start_effort`, from MuJoCo alone).  The first step then already carries the
+        robot's weight and inertia; without it the servo starts from zero effort, the
+        robot sags, and the efforts rise to the path's within about ``10/omega`` s (the
+        start-up transient, ``F`` jumping from 0 to its ~−12 N at ``t = 0`` along Eq. 41).
       options: passed to :func:`build_mjcf`.
     """
     import mujoco
@@ -499,6 +506,8 @@ def track_path(
     fixed = effective_inertia is not None
     ff = np.zeros((n_steps, 6)) if feedforward is None else np.asarray(
         [feedforward(tk + 0.5 * timestep) for tk in t_grid])
+    if hold_start:
+        ff = ff + (start_effort(m, d, np.asarray(ref.xadd)[0]) - ff[0])  # u(0) = u₀ exactly
 
     def gains():
         # Matrix gains on the closed-loop inertia place every mode of the servo error at
@@ -536,6 +545,32 @@ def track_path(
                 raise RuntimeError(f"MuJoCo run diverged at t = {t_grid[k]:.6g} s")
         mujoco.mj_step(m, d)
     return TrackingResult(t_grid[::record_every] + 0.5 * timestep, eff, err, clo)
+
+
+def _active_acceleration(m, d, u) -> np.ndarray:
+    """Accelerations (6,) of the active joints, ctjax order, under motor controls ``u`` (6,)
+    at ``d``'s state (``mj_forward``; ``d.ctrl`` is left at ``u``)."""
+    import mujoco
+
+    d.ctrl[:] = u
+    mujoco.mj_forward(m, d)
+    dof = np.array([m.jnt_dofadr[m.joint(n).id] for n in ACTIVE_NAMES])
+    return np.array(d.qacc[dof])
+
+
+def start_effort(m, d, xadd) -> np.ndarray:
+    """Motor controls ``u`` (6,) (N m, N; order ``[T1..F3]``) that give the active joints the
+    accelerations ``xadd`` (6,) at ``d``'s state, by MuJoCo's forward dynamics alone: the
+    accelerations are affine in the controls (motors and equality constraints only), so
+    six unit probes give the map and one solve the controls; one refinement step absorbs
+    the constraint solver's tolerance.  ``d.ctrl`` is left as it was."""
+    u_before = np.array(d.ctrl)
+    a0 = _active_acceleration(m, d, np.zeros(6))
+    B = np.stack([_active_acceleration(m, d, e) - a0 for e in np.eye(6)], axis=1)
+    u = np.linalg.solve(B, xadd - a0)
+    u += np.linalg.solve(B, xadd - _active_acceleration(m, d, u))
+    _active_acceleration(m, d, u_before)
+    return u
 
 
 def closed_loop_inertia(m, d, *, forward: bool = True) -> np.ndarray:
