@@ -9,7 +9,9 @@ actuator limits (0.28 <= b <= 0.50 m, |beta| <= 0.6 rad, cond(J_p) <= 1000):
    grids of spacing h = 0.15, 0.1, 0.075, 0.06, 0.05, 0.0375 m (--quick: 0.15,
    0.1 m) over the box x, z in [-0.6, 0.6] m, y in [0, 0.9] m (it holds every
    reachable node: a run says when one touches its edge): reachable volume against h
-   (volume_convergence.csv / .png), slices, 3D cloud and grid CSV at the finest h;
+   (volume_convergence.csv / .png; with the share of the counted nodes that lie on the
+   workspace's boundary, which is why the curve is not monotonic), slices, 3D cloud and
+   grid CSV at the finest h;
 2. the total-orientation workspace for psiQ, thetaQ in [-0.1, 0.1] rad (9
    orientations, h = 0.075 m; --quick: 0.15 m): positions reachable at all of them;
 3. a drawing of the robot at the home pose and an animation of the first 2 s of the
@@ -40,6 +42,17 @@ from ctjax.workspace import REASONS, condition_numbers, grid_axis, workspace_map
 BOX = {"x": (-0.6, 0.6), "y": (0.0, 0.9), "z": (-0.6, 0.6)}
 FULL_H = (0.15, 0.1, 0.075, 0.06, 0.05, 0.0375)
 QUICK_H = (0.15, 0.1)
+
+
+def boundary_nodes(reach: np.ndarray) -> int:
+    """Reachable nodes (of a boolean grid (nx, ny, nz)) with at least one of their six
+    neighbours unreachable or outside the grid: the cells the boundary passes through."""
+    pad = np.pad(reach, 1, constant_values=False)
+    interior = reach.copy()
+    for axis in range(3):
+        for shift in (1, -1):
+            interior &= np.roll(pad, shift, axis=axis)[1:-1, 1:-1, 1:-1]
+    return int((reach & ~interior).sum())
 
 
 def grid_for(h: float) -> dict[str, np.ndarray]:
@@ -74,7 +87,7 @@ def main(argv: list[str] | None = None) -> int:
         touches = bool(reach[[0, -1]].any() or reach[:, [0, -1]].any()
                        or reach[:, :, [0, -1]].any())
         rows.append(dict(h=h, nx=len(g["x"]), ny=len(g["y"]), nz=len(g["z"]),
-                         nodes=reach.size, volume_m3=wmap.volume,
+                         nodes=reach.size, volume_m3=wmap.volume, n_boundary=boundary_nodes(reach),
                          touches_box=touches, seconds=sec,
                          **{"n_" + k: v for k, v in wmap.counts().items()}))
         print(f"h = {h:.4g} m ({len(g['x'])}x{len(g['y'])}x{len(g['z'])}): volume "
@@ -141,23 +154,46 @@ def _save_frame(gif: Path, k: int, png: Path) -> None:
             im.convert("RGB").save(tmp)
 
 
+CONVERGENCE_NOTE = (
+    "A cell count on a regular grid, not a Monte-Carlo estimate (so no standard error): each "
+    "spacing h places the nodes differently against the workspace's boundary, and most counted "
+    "nodes lie on it (right axis), so the O(h) boundary error changes size and sign from grid "
+    "to grid and the curve is not monotonic.")
+
+
 def _plot_convergence(rows, path: Path) -> None:
+    """Volume (L) against h, and the share (%) of the reachable nodes on the boundary."""
     import matplotlib
 
     matplotlib.use("Agg")
+    import textwrap
+
     import matplotlib.pyplot as plt
 
-    fig, ax = plt.subplots(figsize=(5.5, 4))
+    fig, ax = plt.subplots(figsize=(6.2, 4.6))
     h = np.array([r["h"] for r in rows])
     v = np.array([r["volume_m3"] for r in rows])
-    ax.plot(h, v * 1e3, "o-")
+    share = 100.0 * np.array([r["n_boundary"] / max(r["n_reachable"], 1) for r in rows])
+    ax.plot(h, v * 1e3, "o-", color="C0", label="reachable volume (cell count)")
+    for r in rows:
+        if r["touches_box"]:  # the box cuts the workspace: a lower bound only
+            ax.annotate("touches the box", (r["h"], r["volume_m3"] * 1e3), fontsize=7,
+                        xytext=(4, 6), textcoords="offset points", color="C0")
     ax.set_xlabel("grid spacing h (m)")
-    ax.set_ylabel("reachable volume (L)")
+    ax.set_ylabel("reachable volume (L)", color="C0")
     ax.set_title("home orientation, default limits")
     ax.invert_xaxis()
     ax.grid(alpha=0.3)
+    ax2 = ax.twinx()
+    ax2.plot(h, share, "s--", color="0.45", ms=4, lw=1, label="reachable nodes on the boundary")
+    ax2.set_ylabel("reachable nodes on the boundary (%)", color="0.35")
+    ax2.set_ylim(0, 100)
+    lines = ax.get_lines() + ax2.get_lines()
+    ax.legend(lines, [ln.get_label() for ln in lines], fontsize=8, loc="upper right")
+    fig.text(0.02, 0.01, textwrap.fill(CONVERGENCE_NOTE, 95), fontsize=7, va="bottom")
+    fig.subplots_adjust(bottom=0.27, left=0.13, right=0.87, top=0.92)
     with atomic_path(path) as tmp:
-        fig.savefig(tmp, dpi=110, bbox_inches="tight")
+        fig.savefig(tmp, dpi=110)
     plt.close(fig)
 
 

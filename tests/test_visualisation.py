@@ -437,3 +437,18 @@ def test_agreement_envelope_is_the_worst_effort_in_percent_of_its_peak(tmp_path)
     out = plot_agreement(tmp_path / "agreement.png", t, ref, {"a": other}, "synthetic")
     im = np.asarray(Image.open(out).convert("L"))
     assert im.min() < 80 and im.max() > 240
+
+
+def test_boundary_node_count_of_a_solid_block():
+    import importlib.util
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parents[1] / "experiments" / "workspace_map.py"
+    spec = importlib.util.spec_from_file_location("workspace_map_experiment", path)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    reach = np.zeros((9, 8, 10), bool)
+    reach[2:7, 1:6, 3:8] = True  # a 5 x 5 x 5 block: its shell is 5^3 - 3^3 nodes
+    assert mod.boundary_nodes(reach) == 5**3 - 3**3
+    reach[:] = True  # the grid's edge counts as outside
+    assert mod.boundary_nodes(reach) == reach.size - 7 * 6 * 8
