@@ -189,9 +189,10 @@ def _plot_convergence(rows, path: Path) -> None:
     ax2.set_ylabel("reachable nodes on the boundary (%)", color="0.35")
     ax2.set_ylim(0, 100)
     lines = ax.get_lines() + ax2.get_lines()
-    ax.legend(lines, [ln.get_label() for ln in lines], fontsize=8, loc="upper right")
+    fig.legend(lines, [ln.get_label() for ln in lines], fontsize=8, loc="lower center", ncol=2,
+               bbox_to_anchor=(0.5, 0.125), frameon=False)
     fig.text(0.02, 0.01, textwrap.fill(CONVERGENCE_NOTE, 95), fontsize=7, va="bottom")
-    fig.subplots_adjust(bottom=0.27, left=0.13, right=0.87, top=0.92)
+    fig.subplots_adjust(bottom=0.3, left=0.13, right=0.87, top=0.93)
     with atomic_path(path) as tmp:
         fig.savefig(tmp, dpi=110)
     plt.close(fig)
