@@ -1,4 +1,5 @@
-"""3D drawing of the CT-3RPRS at any configuration (matplotlib).
+"""3D drawing of the CT-3RPRS at any configuration (matplotlib), its planes labelled P and Q
+and, in :func:`plot_robot`, a legend naming the bodies of the body table (:data:`LEGEND`).
 
 Every coordinate handed to matplotlib comes from :func:`robot_geometry`, which builds
 it from :func:`ctjax.joint_points` and :func:`ctjax.body_poses` only (world frame,
@@ -51,14 +52,14 @@ _MARKERS: dict[str, tuple[str, str, float]] = {
     "revolute": ("tab:blue", "^", 18.0),
 }
 # Legend entries: (label, drawn part (a STYLE key) or None, joint set (a _MARKERS key) or
-# None, the bodies of ctjax.robot.BODIES the entry stands for).  The base is fixed and the
-# rails are part of P, so neither is a body of the table of its own.
+# None, the bodies of ctjax.robot.BODIES the entry stands for).  The base is fixed, so no body
+# of the table; the rails are drawn as the common axis of each leg's beta_i and b_i.
 LEGEND: tuple[tuple[str, str | None, str | None, tuple[str, ...]], ...] = (
     ("base (fixed), spherical joints A_i", "base", "A", ()),
     ("platform Q (body Q), spherical joints C_i", "platform", "C", ("Q",)),
     ("middle plane P (body BA)", "plate", None, ("BA",)),
     ("revolute actuators beta_i (bodies RA)", None, "revolute", ("RA",)),
-    ("rails on P", "rail", None, ()),
+    ("rails: axes of beta_i and b_i", "rail", None, ()),
     ("prismatic actuators b_i: carriages (bodies SA)", "carriage", None, ("SA",)),
     ("upper links (bodies Lu), hinges", "upper_link", "hinge_u", ("Lu",)),
     ("lower links (bodies Ld), hinges", "lower_link", "hinge_d", ("Ld",)),
