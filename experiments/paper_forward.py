@@ -5,9 +5,14 @@ dynamics of the reduced model (Eq. 36, RK4):
 
 * open loop (efforts as pure functions of time): under gravity the mechanism is
   unstable, round-off grows exponentially; the growth rate is fitted and compared with
-  the largest eigenvalue of the linearised dynamics, and the replay is shown over the
-  horizon where it agrees (error < 1e-3);
+  the largest eigenvalue of the linearised dynamics, and the replay is shown up to where it
+  stops (a vertical line with its status), the horizon where it agrees (error < 1e-3) in
+  the summary;
 * closed loop: the same feed-forward plus PD tracking feedback, for the full 10 s.
+
+Fig. 10-12 put under each quantity its tracking error |simulated - desired| on a log scale
+(under each effort, the PD share |applied - virtual work|): at plotting resolution the
+desired, closed-loop and open-loop curves lie on top of each other.
 
 Writes fig10_link_angles.png/.csv (Fig. 10), fig11_planes.png/.csv (Fig. 11),
 fig12_efforts.png/.csv (Fig. 12), error_growth.png and summary.json to --output.
