@@ -32,9 +32,9 @@ ID_TOL = 1e-9         # of each effort's peak: round-off: two exact formulations
 FD_RTOL = 1e-9        # relative: KKT solve vs ctjax's null-space reduction (cond ~1e3)
 # MuJoCo servo run along Eq. 41 (dt = 1e-4 s, omega = 5000 rad/s) against ctjax on the
 # same (adjusted) inertias, after 10 ms of start-up: measured max 2.7e-4 % of each
-# effort's peak (F2, worst) over 0.2 s and over 1 s (experiments/engine_validation.py,
-# docs/validation.md); the bound is 4x that, and 10x tighter than 0.01 %, the agreement the paper
-# reports against Simscape.
+# effort's peak (F2, worst) over 0.2 s and over 1 s, started from zero effort as here
+# (experiments/engine_validation.py starts held, hold_start: 1.5e-4 %, docs/validation.md); the
+# bound is 4x that, and 10x tighter than 0.01 %, the agreement the paper reports against Simscape.
 MUJOCO_PCT = 1e-3
 # The same run started at MuJoCo's own effort for the path's acceleration (hold_start): at
 # t = 0 its closures are soft (solimp 0.9999 carries 1 - 1e-4 of the constraint force until
