@@ -9,6 +9,7 @@ from pathlib import Path
 
 import matplotlib.pyplot as plt
 import numpy as np
+from matplotlib.ticker import NullFormatter
 
 from ctjax.io import atomic_path
 
@@ -80,6 +81,10 @@ def plot_convergence(path: str | Path, rows: list[dict]) -> Path:
             if hi / lo < 10:
                 mid = (lo * hi) ** 0.5
                 ax.set_ylim(mid / 10**0.5 / 1.5, mid * 10**0.5 * 1.5)
+        # ticks at the runs' own values: the minor labels of a short log axis collide
+        xs = sorted({r[key] for r in rows})
+        ax.xaxis.set_minor_formatter(NullFormatter())
+        ax.set_xticks(xs, [f"{x:g}" for x in xs])
         ax.set_xlabel("servo bandwidth ω (rad/s)" if key == "omega" else "time step (s)")
         ax.set_ylabel("max error, worst effort (% of peak)")
         ax.grid(alpha=0.3, which="both")
