@@ -156,9 +156,9 @@ def _save_frame(gif: Path, k: int, png: Path) -> None:
 
 CONVERGENCE_NOTE = (
     "A cell count on a regular grid, not a Monte-Carlo estimate (so no standard error): each "
-    "spacing h places the nodes differently against the workspace's boundary, and most counted "
-    "nodes lie on it (right axis), so the O(h) boundary error changes size and sign from grid "
-    "to grid and the curve is not monotonic.")
+    "spacing h places the nodes differently against the workspace's boundary, on which a large "
+    "share of the counted nodes lies ({shares}, right axis), so the O(h) boundary error changes "
+    "size and sign from grid to grid and the curve is not monotonic.")
 
 
 def _plot_convergence(rows, path: Path) -> None:
@@ -191,7 +191,9 @@ def _plot_convergence(rows, path: Path) -> None:
     lines = ax.get_lines() + ax2.get_lines()
     fig.legend(lines, [ln.get_label() for ln in lines], fontsize=8, loc="lower center", ncol=2,
                bbox_to_anchor=(0.5, 0.125), frameon=False)
-    fig.text(0.02, 0.01, textwrap.fill(CONVERGENCE_NOTE, 95), fontsize=7, va="bottom")
+    shares = f"{share[0]:.0f} % at h = {h[0]:g} m, {share[-1]:.0f} % at h = {h[-1]:g} m"
+    fig.text(0.02, 0.01, textwrap.fill(CONVERGENCE_NOTE.format(shares=shares), 95), fontsize=7,
+             va="bottom")
     fig.subplots_adjust(bottom=0.3, left=0.13, right=0.87, top=0.93)
     with atomic_path(path) as tmp:
         fig.savefig(tmp, dpi=110)
