@@ -1,53 +1,34 @@
 """The SQP solver of the minimum-effort problem: :func:`solve`, :func:`solve_batch`, and
 :func:`compile_solver` (compile once, time the compile, solve many times).
 
-**Optimiser: SQP with a Gauss–Newton Hessian, optionally Newton near the solution.**
-The cost ``E = uᵀHu`` is an exact quadratic, so its Hessian ``2H`` is the Gauss–Newton
-Hessian; the continuity constraints are linearised through the rollout (``C = ∂c/∂z``
-assembled from the 12×24 segment Jacobians, forward-mode autodiff through the RK4 steps
-and the implicit-function derivatives of forward kinematics), and each iteration solves
-the dense KKT system ``[W, Cᵀ, G_aᵀ; C, 0, 0; G_a, 0, 0] [dz; λ; ν] = −[∇E; c; g_a]`` for
-the step and the multipliers.  ``W = 2H`` (constrained Gauss–Newton, Bock's method; the
-default, ``SolverOptions(hessian="gauss-newton")``): linear convergence, at a rate set by
-the constraints' curvature the model leaves out — the full benchmark problem (20 ms
-segments) converges in 15 trial points, the small test problem (50 ms segments) in about
-55.  With ``hessian="exact"``, once the violation is below ``SolverOptions.exact_below``
-``W`` also holds the constraints' curvature ``Σ_k ∇²(λ_kᵀΦ_k)``
-(:func:`~ctjax.optimize.curvature.segments_curvature`), and the reduced Hessian is shifted to be positive
-definite (inertia correction): the small problem then takes 14–16 trial points, but a
-curvature evaluation costs 30–100 s on the full one.  Newton from the start does not
-work: far from feasibility the multipliers are large and poor, the curvature they weight
-dominates, and the step either goes to another, costlier KKT point (7.56 against 5.10 on
-the small problem) or, shifted, stalls.  The limits
-``g(z) = Gz − h ≤ 0`` (bounds on the node states, linear in ``z``) enter each step's KKT
-system as equalities for a working set: the violated rows, and the rows at their bound
-whose multiplier ``ν`` is positive (a row whose multiplier turns negative is let go).
-A full step puts every working row exactly on its bound.  (An augmented-Lagrangian term
-``1/(2ρ) Σ (max(0, μ + ρg)² − μ²)`` with a first-order update of ``μ`` did this first:
-on the full problem, with 57 limit rows active at the optimum, it stalled at a limit
-excess of 3.3e-8 with the continuity at 1e-16 — the filter, which saw only ``|c|``,
-rejected every step that traded cost for the excess.)  The filter's infeasibility is
-``|c|₁`` plus the limits' excess.
-Globalisation: a filter (Wächter & Biegler's, IPOPT's constants): a trial point is
-taken when no earlier (violation, objective) pair dominates it and it improves the
-objective (Armijo, for a descent step near feasibility) or the violation.  A rejected
-trial re-solves the KKT system at the accepted point with the primal block damped
-(Levenberg–Marquardt, ×10 per rejection, relaxed ÷10 per acceptance); only past a
-damping of 1e6 × the cost's curvature scale is the step length halved instead.
-Halving along the undamped Gauss–Newton direction (the line search before) left the
-full problem wandering at violations of 2e-3 – 1e-2 for 150 trial points; damped, it
-reached 1e-5 within 100.  An ℓ1-merit line search was used first and stalled: near feasibility its
-penalty weight (twice the largest multiplier) makes the second-order growth of the
-violation along a full step outweigh the cost decrease, so it took steps of a few per
-cent and crawled (the Maratos effect).  Tried and dropped: a damped block-BFGS model
-of the curvature (slower than Gauss–Newton: 150 trials without converging), and
-clipping each segment's curvature block to positive semidefinite (converges, at 0.9
-per step: the blocks' negative curvature cancels the others' in the sum).
-Why not single shooting, or a penalty method: see above for conditioning; an
-augmented Lagrangian with Levenberg–Marquardt inner steps was tried first and needed
-penalties of order 1e6 × the cost curvature (efforts move the state little over one
-segment), converging slowly.  Everything is one ``jax.jit``-compiled ``lax.while_loop``
-with a fixed-size history, so it ``vmap``s over a batch of goals.
+**SQP with a Gauss–Newton Hessian, optionally Newton near the solution.**  The cost
+``E = uᵀHu`` is an exact quadratic, so its Hessian ``2H`` is the Gauss–Newton Hessian; the
+continuity constraints are linearised through the rollout (``C = ∂c/∂z`` assembled from the
+12×24 segment Jacobians, forward-mode autodiff through the RK4 steps and the implicit-function
+derivatives of forward kinematics), and each iteration solves the dense KKT system
+``[W, Cᵀ, G_aᵀ; C, 0, 0; G_a, 0, 0] [dz; λ; ν] = −[∇E; c; g_a]`` for the step and the
+multipliers.  ``W = 2H`` (constrained Gauss–Newton, Bock's method; the default,
+``SolverOptions(hessian="gauss-newton")``) converges linearly: the full benchmark problem
+(20 ms segments) in 15 trial points, the small test problem (50 ms segments) in about 55.
+With ``hessian="exact"``, once the violation is below ``SolverOptions.exact_below``, ``W``
+also holds the constraints' curvature ``Σ_k ∇²(λ_kᵀΦ_k)``
+(:func:`~ctjax.optimize.curvature.segments_curvature`) and the reduced Hessian is shifted to be
+positive definite (inertia correction).
+
+**Limits** ``g(z) = Gz − h ≤ 0`` (bounds on the node states, linear in ``z``) enter each KKT
+system as equalities for a working set: the violated rows, and the rows at their bound whose
+multiplier ``ν`` is positive (a row whose multiplier turns negative is let go).  A full step
+puts every working row exactly on its bound.
+
+**Globalisation**: a filter (Wächter & Biegler's, IPOPT's constants) on ``(|c|₁ + limit
+excess, objective)``.  A rejected trial re-solves the KKT system at the accepted point with
+the primal block damped (Levenberg–Marquardt, ×10 per rejection, ÷10 per acceptance); only
+past a damping of 1e6 × the cost's curvature scale is the step length halved instead.
+
+Everything is one ``jax.jit``-compiled ``lax.while_loop`` with a fixed-size history, so it
+``vmap``s over a batch of goals.  Why these choices, and what was tried and dropped (an
+ℓ1-merit line search, an augmented Lagrangian for the limits, block-BFGS curvature, Newton
+from the start): ``docs/optimisation.md``.
 """
 
 from __future__ import annotations
