@@ -222,6 +222,31 @@ def test_batched_and_chunked_equal_one_at_a_time(table, start, batch4):
     assert np.asarray(chunked.status).tolist() == [S.STATUS_OK] * 4
 
 
+def test_nearby_input_sizes_share_one_program(params, table, start):
+    """Horizons and effort tables of nearby lengths (the same size class) run one compiled
+    program, padded and trimmed, and the trimmed result is the unpadded rollout's (the same
+    RK4 steps, in a program of other shapes: ROUNDOFF)."""
+    from ctjax.simulation.batch import _single_rollout, size_class
+
+    dt = DT_COARSE[0]
+    x0, xp0 = start
+    fn = _single_rollout(None, size_class(8), 32, S.SINGULAR_COND, "fast")
+    programs = lambda: len(fn._memo) + fn._jit._cache_size()  # stored or plain jit
+    res8 = S.simulate(params, table, dt=dt, n_steps=8, x0=x0, xp0=xp0)
+    n_programs = programs()
+    # two more rows past the end (times after T_END): the same size class of table
+    t11 = jnp.concatenate([table[0], T_END + jnp.array([0.05, 0.1])])
+    u11 = jnp.concatenate([table[1], table[1][-1:] + jnp.zeros((2, 6))])
+    res7 = S.simulate(params, (t11, u11), dt=dt, n_steps=7, x0=x0, xp0=xp0)
+    assert programs() == n_programs, "a nearby size compiled another program"
+    assert res8.x.shape == (9, 12) and res7.x.shape == (8, 12) and res7.t.shape == (8,)
+    ref, _ = _run(params, x0, xp0, table, dt)  # unpadded, MAX_STEPS rows
+    for res, n in ((res8, 8), (res7, 7)):
+        np.testing.assert_allclose(np.asarray(res.x), np.asarray(ref.x[:n + 1]), rtol=ROUNDOFF, atol=ROUNDOFF)
+        np.testing.assert_allclose(np.asarray(res.t), np.asarray(ref.t[:n + 1]), rtol=0, atol=1e-15)
+        assert bool(np.all(res.valid)) and int(res.status) == 0
+
+
 def test_default_chunks_equal_one_at_a_time(table, start, batch4, monkeypatch, capsys):
     """Without ``chunk_size`` the fast simulator runs a large batch in calls of about
     ``ROWS_PER_CALL`` rows per device (faster: the working set stays in cache); shrunk to 2

@@ -107,10 +107,10 @@ def run(args: argparse.Namespace) -> int:
     dt = 0.001 if args.dt is None else args.dt
     check_output(args.output, inputs=[("--input", args.efforts), ("--initial", args.initial),
                                       ("--params", args.params)])
-    import jax
 
-    from ctjax.kinematics import KinematicsError, forward_kinematics
+    from ctjax.kinematics import KinematicsError
     from ctjax.simulation import STATUS_NAMES, STATUS_OK, simulate
+    from ctjax.simulation.inputs import _fk_jit
 
     params = load_params(args.params)
     x0 = read_initial(args.initial) if args.initial is not None else np.concatenate(
@@ -122,7 +122,7 @@ def run(args: argparse.Namespace) -> int:
     u = np.column_stack([table[n] for n in EFFORT_NAMES])
     duration = float(t[-1] - t[0])
     n_steps = check_steps(f"the simulation of {args.efforts}", duration, dt, bytes_per_step=BYTES_PER_STEP)
-    sol = jax.jit(forward_kinematics)(params, x0[:6])
+    sol = _fk_jit(args.dynamics)(params, np.asarray(x0[:6], dtype=np.float64), None)
     if not bool(sol.converged):
         where = args.initial if args.initial is not None else "the default initial state"
         raise KinematicsError(

@@ -54,6 +54,37 @@ def effort_table(efforts: tuple[Any, Any]) -> tuple[jax.Array, jax.Array]:
     return table_t, table_u
 
 
+def size_class(n: int, least: int = 16) -> int:
+    """The smallest of ``least·2^k`` and ``1.5·least·2^k`` (k ≥ 0) that is at least ``n``.
+
+    Horizons and effort tables run padded to their size class, so inputs of nearby sizes share
+    one compiled program (at most a third of the rows padded)."""
+    size = least
+    while size < n:
+        size = size * 3 // 2 if size & (size - 1) == 0 else size * 4 // 3
+    return size
+
+
+def pad_table(table_t, table_u, rows: int):
+    """The effort table padded to ``rows`` rows: times past the end, each one table span (at least
+    1 s) after the last, with the last row's efforts.  Linear interpolation clamps beyond the last
+    time, so every interpolated value is unchanged."""
+    extra = rows - table_t.shape[0]
+    if extra <= 0:
+        return table_t, table_u
+    span = jnp.maximum(table_t[-1] - table_t[0], 1.0)
+    t_pad = table_t[-1] + span * jnp.arange(1, extra + 1)
+    last = table_u[..., -1:, :]
+    u_pad = jnp.broadcast_to(last, (*table_u.shape[:-2], extra, 6))
+    return jnp.concatenate([table_t, t_pad]), jnp.concatenate([table_u, u_pad], axis=-2)
+
+
+def trim_rows(res: SimulationResult, rows: int) -> SimulationResult:
+    """The result's first ``rows`` output rows (those of the requested horizon)."""
+    return res._replace(t=res.t[..., :rows], x=res.x[..., :rows, :], xp=res.xp[..., :rows, :],
+                        residual=res.residual[..., :rows], valid=res.valid[..., :rows])
+
+
 def horizon(table_t, dt, duration, n_steps, t0, max_steps) -> tuple[float, int, int]:
     """``(t0 (s), n_steps, max_steps)`` from the user's horizon options (``simulate``)."""
     if not (dt > 0 and math.isfinite(dt)):
@@ -153,6 +184,17 @@ def _pad_to(tree, n):
         return jnp.concatenate([a, jnp.repeat(a[-1:], extra, axis=0)])
 
     return jax.tree.map(pad, tree)
+
+
+@functools.cache
+def _single_rollout(feedback, max_steps, block, cond_max, dynamics):
+    """One trajectory: :func:`~ctjax.simulation.fixed.rollout` with these options."""
+    def one(params, x0, xp0, table_t, table_u, dt, n_steps, fb_args, t0):
+        return rollout(params, x0, xp0, table_t, table_u, dt, n_steps, fb_args, t0, feedback=feedback,
+                       max_steps=max_steps, block=block, cond_max=cond_max, dynamics=dynamics)
+
+    # a feedback law's closure has no stable key: then the plain jit
+    return stored(one, name="rollout_one", key=(feedback, max_steps, block, cond_max, dynamics))
 
 
 @functools.cache
@@ -260,8 +302,10 @@ def simulate(
         batch axis (``NamedSharding``); the batch is padded to a multiple of the mesh.
         (``dynamics="reference"`` warns in a process with several CPU devices: jaxlib's
         batched LAPACK kernels, which the reference calls, can deadlock there.)
-      max_steps: static scan length (default ``n_steps``); a larger value lets several
-        horizons share one compilation.
+      max_steps: static scan length; the output then has ``max_steps + 1`` rows.  By
+        default the scan runs to the horizon's size class (:func:`size_class`: a power of
+        two times 16, or 1.5 times one) and the output is trimmed to ``n_steps + 1`` rows, so
+        horizons and effort tables of nearby lengths share one compiled program.
       block, cond_max: see :func:`ctjax.rollout` (``cond_max`` default
         :data:`~ctjax.simulation.SINGULAR_COND`).
       dynamics: ``"fast"`` (:mod:`ctjax.fast`, the default) or ``"reference"`` (the
@@ -274,15 +318,20 @@ def simulate(
     ensure_x64()
     be = backend(dynamics)  # a bad name fails here, before any compilation
     table_t, table_u = effort_table(efforts)
+    fixed_length = max_steps is not None
     t0, n_steps, max_steps = horizon(table_t, dt, duration, n_steps, t0, max_steps)
     B = batch_size(params, table_u, x0, xp0)
     if batch is None:
         batch = B > 0 or chunk_size is not None or mesh is not None
+    # one program per size class of horizon and table, not per length (results trimmed)
+    table_t, table_u = pad_table(table_t, table_u, size_class(table_t.shape[0]))
+    if not fixed_length:
+        max_steps = size_class(n_steps)
+    done = (lambda r: r) if fixed_length else (lambda r: trim_rows(r, n_steps + 1))
     if not batch:
         x0_, xp0_ = initial_state(params, x0, xp0, dynamics)
-        return rollout(params, x0_, xp0_, table_t, table_u, dt, n_steps, feedback_args, t0,
-                       feedback=feedback, max_steps=max_steps, block=block,
-                       cond_max=cond_max, dynamics=dynamics)
+        one = _single_rollout(feedback, max_steps, block, cond_max, dynamics)
+        return done(one(params, x0_, xp0_, table_t, table_u, dt, n_steps, feedback_args, t0))
 
     B = max(B, 1)
     x0, xp0 = initial_states(params, be, B, x0, xp0)
@@ -304,4 +353,4 @@ def simulate(
             RuntimeWarning, stacklevel=2)
     outs = run_chunks(fn, plan, B, [params, x0, xp0, table_u, feedback_args], axes,
                       (table_t, dt, n_steps, t0), mesh=mesh, progress_on=progress)
-    return _assemble(outs)
+    return done(_assemble(outs))

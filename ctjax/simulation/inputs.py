@@ -16,6 +16,7 @@ import jax.numpy as jnp
 
 from ctjax.backend import backend
 from ctjax.params import Params
+from ctjax.program_store import stored
 
 __all__ = ["Feedback", "interpolate_efforts", "pd_feedback", "initial_state", "default_x0"]
 
@@ -92,7 +93,8 @@ def initial_state(
     return x0, sol.xp
 
 
-# Jitted once: eager forward kinematics would retrace its Newton loops on every call.
+# Jitted once (eager forward kinematics would retrace its Newton loops on every call), the traced
+# program kept on disk (ctjax/program_store.py).
 @functools.cache
 def _fk_jit(dynamics: str):
-    return jax.jit(backend(dynamics).forward_kinematics)
+    return stored(backend(dynamics).forward_kinematics, name="forward_kinematics", key=dynamics)
