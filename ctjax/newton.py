@@ -39,8 +39,9 @@ def _active(r, batched: bool):
 
 
 def iterate(evaluate: Callable, step: Callable, z0, *, max_iter: int = MAX_ITER,
-            batched: bool = False):
-    """Newton's method on ``z``: ``(z, iterations)``.
+            batched: bool = False, with_residual: bool = False):
+    """Newton's method on ``z``: ``(z, iterations)``, or ``(z, residual, iterations)`` with
+    ``with_residual`` (the residual at the returned ``z``, as ``evaluate`` gave it).
 
     ``evaluate(z) -> (aux, residual)`` (``residual`` an array or a pytree of arrays; ``aux``
     whatever the step reuses, e.g. the geometry at ``z``) and ``step(z, aux, residual) -> z``.
@@ -58,8 +59,8 @@ def iterate(evaluate: Callable, step: Callable, z0, *, max_iter: int = MAX_ITER,
         z = step(z, aux, r)
         return (z, *evaluate(z), k + 1)
 
-    z, _, _, k = jax.lax.while_loop(cond, body, (z0, *evaluate(z0), jnp.array(0)))
-    return z, k
+    z, _, r, k = jax.lax.while_loop(cond, body, (z0, *evaluate(z0), jnp.array(0)))
+    return (z, r, k) if with_residual else (z, k)
 
 
 def dense_step(residual: Callable) -> tuple[Callable, Callable]:

@@ -419,8 +419,8 @@ def _fk_solve(params: Params, xa, guess):
         return _update(z, *_solve_lower(params, lo, r))
 
     z_lo0 = jnp.concatenate([q0[6:12], q0[15:18]])
-    z_lo, k_lo = newton.iterate(partial(_newton_lower, params, xa), lo_step, z_lo0,
-                                max_iter=_MAX_ITER, batched=True)
+    z_lo, r_lo, k_lo = newton.iterate(partial(_newton_lower, params, xa), lo_step, z_lo0,
+                                      max_iter=_MAX_ITER, batched=True, with_residual=True)
     q1 = jnp.concatenate([q0[0:6], z_lo[0:6], q0[12:15], z_lo[6:9], xa])
 
     def up_step(z, up_s, r):
@@ -428,10 +428,10 @@ def _fk_solve(params: Params, xa, guess):
         return _update(z, *_solve_upper(params, up_s, r))
 
     z_up0 = jnp.concatenate([q1[0:6], q1[12:15]])
-    z_up, k_up = newton.iterate(partial(_newton_upper, params, _cfg(q1)), up_step, z_up0,
-                                max_iter=_MAX_ITER, batched=True)
+    z_up, r_up, k_up = newton.iterate(partial(_newton_upper, params, _cfg(q1)), up_step, z_up0,
+                                      max_iter=_MAX_ITER, batched=True, with_residual=True)
     q = jnp.concatenate([z_up[0:6], q1[6:12], z_up[6:9], q1[15:24]])
-    return q, jnp.maximum(k_lo, k_up)
+    return (q, _stack18(r_lo, r_up)), jnp.maximum(k_lo, k_up)
 
 
 def _dq_from_twist(q, u, dxa):
@@ -440,28 +440,27 @@ def _dq_from_twist(q, u, dxa):
                             _euler_rates((q[9], q[10], q[11]), wP), dau, dad, dxa])
 
 
-def _fk_tangent(theta, q, dtheta):
+def _fk_tangent(theta, root, dtheta):
     """Implicit function theorem: ``C_p u_p + C_a Ẋa + ∂f/∂params · dparams = 0``, solved by
-    the structured elimination; ``dq`` (24, B) from the passive twist ``u_p``."""
+    the structured elimination; ``dq`` (24, B) from the passive twist ``u_p``.  The
+    residual's tangent is zero (it stays zero along the solution)."""
     (params, _), (dparams, dxa) = theta, dtheta
+    q, res = root
     st = _state(params, q)
     _, (e_lo, e_up) = jax.jvp(lambda p_: _residuals(p_, _geometry(p_, st.cfg)),
                               (params,), (dparams,))
     u = _passive_rates(params, st.geo, st.fac, dxa[0:3], dxa[3:6], e_lo, e_up)
-    return _dq_from_twist(q, u, dxa)
+    return _dq_from_twist(q, u, dxa), jnp.zeros_like(res)
 
 
 _fk_root = newton.implicit(lambda theta, guess: _fk_solve(*theta, guess)[0], _fk_tangent)
 
 
-def _fk_q(params: Params, xa, guess):
-    """``q`` (24, B) from ``xa`` (6, B), Newton from ``guess`` (18, B)."""
-    return _fk_root((params, xa), guess)
-
-
 def _forward_kinematics(params: Params, xa, guess) -> KinematicsSolution:
-    q = _fk_q(params, xa, guess)
-    return KinematicsSolution(q, *newton.status(_loop_residual(params, q)))
+    """``q`` (24, B) from ``xa`` (6, B), Newton from ``guess`` (18, B); the status from the
+    loop residual (18, B) of the Newton solves' last evaluation, at the returned ``q``."""
+    q, res = _fk_root((params, xa), guess)
+    return KinematicsSolution(q, *newton.status(res))
 
 
 @public(shapes={"xa": (6,), "guess": (18,)})
