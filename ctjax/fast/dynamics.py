@@ -140,9 +140,10 @@ def _time_derivatives(params: Params, st: _State, u):
     return dC, dV
 
 
-def _kinematics(params: Params, st: _State, xad, xadd):
-    """Body velocities ``(v, ω)`` and accelerations ``(a, α)`` (world) at ``Ẋa, Ẍa``."""
-    u = _barrier(_rates(params, st, xad))
+def _kinematics(params: Params, st: _State, xad, xadd, u=None):
+    """Body velocities ``(v, ω)`` and accelerations ``(a, α)`` (world) at ``Ẋa, Ẍa``;
+    ``u`` the twist at ``Ẋa`` where the caller has it (:func:`_twist_along`)."""
+    u = _barrier(_rates(params, st, xad)) if u is None else u
     (dC_lo, dC_up), dV = _barrier(_time_derivatives(params, st, u))
     u_dot = _barrier(_rates(params, st, xadd, dC_lo, dC_up))
     V = _all_body_velocities(params, st.geo, st.cfg.b, u)
@@ -176,9 +177,17 @@ def _generalised(params: Params, st: _State, Vs, terms):
 
 
 def _columns(params: Params, st: _State):
-    """Body velocities along the six columns of ``N`` (leading axis 6)."""
-    return _barrier(jax.vmap(lambda e: _all_body_velocities(
-        params, st.geo, st.cfg.b, _rates(params, st, e)))(jnp.eye(6)[:, :, None]))
+    """Twists and body velocities along the six columns of ``N`` (leading axis 6)."""
+    Un = jax.vmap(lambda e: _rates(params, st, e))(jnp.eye(6)[:, :, None])
+    return Un, _barrier(jax.vmap(lambda u: _all_body_velocities(params, st.geo, st.cfg.b, u))(Un))
+
+
+def _twist_along(Un, xad):
+    """The twist ``N Ẋa`` from the columns' twists ``Un`` (leading axis 6), ``xad`` (6, B):
+    six multiply-adds per entry instead of two more structured solves."""
+    passive = tuple(tuple(sum(xad[j] * c[j] for j in range(6)) for c in part) if isinstance(part, tuple)
+                    else sum(xad[j] * part[j] for j in range(6)) for part in Un[:6])
+    return _barrier(passive + (xad[0:3], xad[3:6]))
 
 
 def _mass_terms(params: Params, st: _State, Vn):
@@ -254,8 +263,8 @@ def _mass_solve_jvp(primals, tangents):
 
 def _reduced(params: Params, st: _State, xad):
     """``(M̃ terms, bias, Vn)`` at state ``st`` and actuator rates ``xad`` (6, B)."""
-    _, V, acc = _kinematics(params, st, xad, jnp.zeros((6, 1)))
-    Vn = _columns(params, st)
+    Un, Vn = _columns(params, st)
+    _, V, acc = _kinematics(params, st, xad, jnp.zeros((6, 1)), _twist_along(Un, xad))
     bias = _generalised(params, st, Vn, _wrench_terms(params, st, V, acc))
     return _mass_terms(params, st, Vn), bias, Vn
 
