@@ -23,6 +23,7 @@ from collections.abc import Callable, Sequence
 import jax
 import numpy as np
 
+from ctjax.params import Params
 from ctjax.runtime import ensure_x64
 
 __all__ = ["public", "check_shape"]
@@ -32,6 +33,15 @@ Shape = tuple[int | None, ...]
 
 def check_shape(where: str, name: str, value, shape: Shape) -> None:
     """Raise ``ValueError`` unless ``value`` is a real array of ``shape`` (None: any length)."""
+    got, dtype = getattr(value, "shape", None), getattr(value, "dtype", None)
+    if type(got) is tuple and dtype is not None and len(got) == len(shape):
+        # the common case (an array or a tracer), without numpy's conversions
+        for s, g in zip(shape, got, strict=True):
+            if s is not None and s != g:
+                break
+        else:
+            if getattr(dtype, "kind", None) in ("f", "i", "u", "b"):
+                return
     try:
         got = np.shape(value)
         dtype = getattr(value, "dtype", None)
@@ -74,8 +84,6 @@ def public(fn: Callable | None = None, *, shapes: dict[str, Shape] | None = None
     def wrapper(*args, **kwargs):
         ensure_x64()
         if params_arg is not None:
-            from ctjax.params import Params
-
             p = _arg(params_arg, args, kwargs)
             if p is not inspect.Parameter.empty and not isinstance(p, Params):
                 raise TypeError(f"{where}: {params_arg} must be a ctjax.Params "

@@ -17,6 +17,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
+import operator
 import tomllib
 import warnings
 from pathlib import Path
@@ -240,9 +241,12 @@ def _unflatten(_aux: None, children) -> Params:
     return obj
 
 
+# One C-level getter for the plain flatten, which every jitted call with a Params runs
+# (a generator of 27 getattr calls is about four times slower).
+_get_fields = operator.attrgetter(*ALL_FIELDS)
+
 jax.tree_util.register_pytree_with_keys(
-    Params, _flatten_with_keys, _unflatten, flatten_func=lambda p: (
-        tuple(getattr(p, n) for n in ALL_FIELDS), None)
+    Params, _flatten_with_keys, _unflatten, flatten_func=lambda p: (_get_fields(p), None)
 )
 
 
