@@ -16,6 +16,7 @@ from functools import partial
 
 import jax
 import jax.numpy as jnp
+from jax import lax
 
 from ctjax import robot
 from ctjax._api import public
@@ -36,7 +37,18 @@ from ctjax.fast._algebra import (
     _solve_t,
     _sub,
 )
-from ctjax.fast.kinematics import _cfg_dot, _constraint_rate, _Geo, _geometry, _length, _rates, _stack18, _State, _state
+from ctjax.fast.kinematics import (
+    _cfg_dot,
+    _constraint_rate,
+    _dq_from_twist,
+    _Geo,
+    _geometry,
+    _length,
+    _rates,
+    _stack18,
+    _State,
+    _state,
+)
 from ctjax.params import Params
 
 # ---------------------------------------------------------- body kinematics
@@ -262,17 +274,19 @@ def _mass_solve_jvp(primals, tangents):
 
 
 def _reduced(params: Params, st: _State, xad):
-    """``(M̃ terms, bias, Vn)`` at state ``st`` and actuator rates ``xad`` (6, B)."""
+    """``(M̃ terms, bias, Vn, u)`` at state ``st`` and actuator rates ``xad`` (6, B); ``u``
+    the twist at ``xad``."""
     Un, Vn = _columns(params, st)
-    _, V, acc = _kinematics(params, st, xad, jnp.zeros((6, 1)), _twist_along(Un, xad))
+    u, V, acc = _kinematics(params, st, xad, jnp.zeros((6, 1)), _twist_along(Un, xad))
     bias = _generalised(params, st, Vn, _wrench_terms(params, st, V, acc))
-    return _mass_terms(params, st, Vn), bias, Vn
+    return _mass_terms(params, st, Vn), bias, Vn, u
 
 
 def _fd_solve(params: Params, st: _State, xad, efforts):
-    """``(M̃ terms, Ẍa)`` with ``Ẍa = M̃⁻¹(F̄ − bias)`` (6 arrays (B,)) at state ``st``."""
-    terms, bias, _ = _reduced(params, st, xad)
-    return terms, _mass_solve(terms, [efforts[i] - bias[i] for i in range(6)])
+    """``(M̃ terms, Ẍa, u)`` with ``Ẍa = M̃⁻¹(F̄ − bias)`` (6 arrays (B,)) at state ``st``,
+    ``u`` the twist at ``xad``."""
+    terms, bias, _, u = _reduced(params, st, xad)
+    return terms, _mass_solve(terms, [efforts[i] - bias[i] for i in range(6)]), u
 
 
 @jax.custom_jvp
@@ -291,16 +305,38 @@ def _forward_dynamics(params: Params, q, xad, efforts):
     return jnp.stack(_fd_solve(params, _state(params, q), xad, efforts)[1])
 
 
-@_forward_dynamics.defjvp
-def _forward_dynamics_jvp(primals, tangents):
+def _fd_tangent(primals, tangents):
+    """``(Ẍa, u, dẌa)``: the rule of :func:`_forward_dynamics` and the twist ``u`` at ``Ẋa``."""
     params, q, xad, efforts = primals
     dparams, dq, dxad, deff = tangents
     st, dst = jax.jvp(_state, (params, q), (dparams, dq))
-    terms, x = _fd_solve(params, st, xad, efforts)
+    terms, x, u = _fd_solve(params, st, xad, efforts)
     xs = jnp.stack(x)
     _, dtau = jax.jvp(lambda p_, st_, v_: _inverse_dynamics_at(p_, st_, v_, xs)[0],
                       (params, st, xad), (dparams, dst, dxad))
-    return xs, jnp.stack(_mass_solve(terms, [deff[i] - dtau[i] for i in range(6)]))
+    return xs, u, jnp.stack(_mass_solve(terms, [deff[i] - dtau[i] for i in range(6)]))
+
+
+@_forward_dynamics.defjvp
+def _forward_dynamics_jvp(primals, tangents):
+    xs, _, dxs = _fd_tangent(primals, tangents)
+    return xs, dxs
+
+
+@jax.custom_jvp
+def _forward_dynamics_rates(params: Params, q, xad, efforts):
+    """:func:`_forward_dynamics` and the passive coordinates' rates ``q̇_p`` (18, B) at
+    ``Ẋa``, which carry no derivative (a warm start for the next kinematics solve)."""
+    st = _state(params, q)
+    _, x, u = _fd_solve(params, st, xad, efforts)
+    return jnp.stack(x), lax.stop_gradient(_dq_from_twist(q, u, xad)[:18])
+
+
+@_forward_dynamics_rates.defjvp
+def _forward_dynamics_rates_jvp(primals, tangents):
+    xs, u, dxs = _fd_tangent(primals, tangents)
+    qp_dot = lax.stop_gradient(_dq_from_twist(primals[1], u, primals[2])[:18])
+    return (xs, qp_dot), (dxs, jnp.zeros_like(qp_dot))
 
 
 @public(shapes={"q": (24,), "xad": (6,)})
@@ -312,7 +348,7 @@ def reduced_model(params: Params, q: jax.Array, xad: jax.Array) -> ReducedModel:
     ``bias = S̃Ẋa + G̃`` (6,), ``G_tilde`` (6,), for actuator rates ``xad`` (6,).
     """
     q, xad = _col(q, xad)
-    terms, bias, Vn = _reduced(params, _state(params, q), xad)
+    terms, bias, Vn, _ = _reduced(params, _state(params, q), xad)
     M = _mass_matrix(terms)
     # G̃: the effort at rest (a = 0, ω = α = 0): Σ m v · (0, g, 0)
     G = sum(_total(m * params.g * Vn[k][0][1], _PER_LEG[k])

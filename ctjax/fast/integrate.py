@@ -4,32 +4,58 @@ rad/s, m/s; passive coordinates carried as the warm start of each solve)."""
 
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import jax
 import jax.numpy as jnp
+from jax import lax
 
 from ctjax._api import public
 from ctjax.fast._algebra import _col, _f64, _in_chunks, _rows_to_cols
-from ctjax.fast.dynamics import _forward_dynamics
+from ctjax.fast.dynamics import _forward_dynamics_rates
 from ctjax.fast.kinematics import _forward_kinematics
 from ctjax.integrators import linear_inputs, rk4
 from ctjax.params import Params
 
 
-def _state_derivative_core(params: Params, x, efforts, xp_guess):
-    sol = _forward_kinematics(params, x[:6], _join(xp_guess))
-    xadd = _forward_dynamics(params, sol.q, x[6:], efforts)
-    return jnp.concatenate([x[6:], xadd]), _split(sol.q[:18]), sol.converged
+class _Warm(NamedTuple):
+    """What an RK stage hands the next kinematics solve: the passive coordinates ``lo``,
+    ``up`` (9, B) each at actuators ``xa`` (6, B), and their rates ``lo_dot``, ``up_dot`` at
+    actuator rates ``xad`` (6, B).  Halves (9, B): reverse mode stacks these over the 4
+    stages, and at one state each stack then stays within XLA:CPU's small-buffer limit (see
+    _algebra._pack)."""
+
+    lo: jax.Array
+    up: jax.Array
+    xa: jax.Array
+    xad: jax.Array
+    lo_dot: jax.Array
+    up_dot: jax.Array
 
 
-# The state derivative takes and returns the passive coordinates as two halves (9, B), so
-# they travel through an RK step that way: the warm starts reverse mode keeps, stacked over
-# the 4 stages, then stay within XLA:CPU's small-buffer limit (see _algebra._pack).
-def _split(xp):
-    return xp[:9], xp[9:]
+def _warm(xp, xa):
+    """A :class:`_Warm` at ``xp`` (18, B) and ``xa`` (6, B) with no rates (guess = ``xp``)."""
+    zero = jnp.zeros_like(xp[:9])
+    return _Warm(xp[:9], xp[9:], xa, jnp.zeros_like(xa), zero, zero)
 
 
-def _join(xp):
-    return jnp.concatenate(xp)
+def _guess(w: _Warm, xa):
+    """The warm start at actuators ``xa`` (18, B): ``xp + s q̇_p``, ``s`` the step along
+    ``Ẋa`` closest to ``xa − w.xa`` (exact to first order for the stage after the first,
+    where ``xa − w.xa = (h/2) Ẋa``; second order elsewhere), so Newton needs one iteration
+    instead of two.  No derivative: the solve's root does not depend on its start."""
+    w, xa = lax.stop_gradient((w, xa))
+    n2 = jnp.sum(w.xad * w.xad, axis=0)
+    s = jnp.where(n2 > 0.0, jnp.sum((xa - w.xa) * w.xad, axis=0) / jnp.where(n2 > 0.0, n2, 1.0), 0.0)
+    return jnp.concatenate([w.lo + s * w.lo_dot, w.up + s * w.up_dot])
+
+
+def _state_derivative_core(params: Params, x, efforts, warm: _Warm):
+    sol = _forward_kinematics(params, x[:6], _guess(warm, x[:6]))
+    xadd, qp_dot = _forward_dynamics_rates(params, sol.q, x[6:], efforts)
+    xp = sol.q[:18]
+    return (jnp.concatenate([x[6:], xadd]),
+            _Warm(xp[:9], xp[9:], x[:6], x[6:], qp_dot[:9], qp_dot[9:]), sol.converged)
 
 
 # Reverse mode stores nothing of a stage but its inputs and recomputes the stage (its
@@ -40,13 +66,14 @@ _state_derivative = jax.checkpoint(_state_derivative_core)
 
 def _rk4_cols(params: Params, x, xp_guess, inputs, dt, deps):
     """One RK4 step on columns: ``x`` (12, B), ``xp_guess`` (18, B), ``inputs(c, xs) -> (6, B)``;
-    ``deps`` as in :func:`ctjax.integrators.rk4` (``params`` added here)."""
-    def project(xa, xp):
-        sol = _forward_kinematics(params, xa, _join(xp))
+    ``deps`` as in :func:`ctjax.integrators.rk4` (``params`` added here).  Each stage's
+    kinematics solve and the projection start from the previous stage's :func:`_guess`."""
+    def project(xa, warm):
+        sol = _forward_kinematics(params, xa, _guess(warm, xa))
         return sol.q[:18], sol.converged
 
-    return rk4(lambda xs, u, xp: _state_derivative(params, xs, u, xp), project, inputs,
-               x, _split(xp_guess), dt, deps=(params, deps))
+    return rk4(lambda xs, u, w: _state_derivative(params, xs, u, w), project, inputs,
+               x, _warm(xp_guess, x[:6]), dt, deps=(params, deps))
 
 
 def _rk4_step(params: Params, x, xp_guess, u0, u1, dt):
@@ -61,8 +88,8 @@ def state_derivative(params: Params, x: jax.Array, efforts: jax.Array, xp_guess:
     ``(xdot (12,), xp (18,), converged ())``.
     """
     x, efforts, xp_guess = _col(x, efforts, xp_guess)
-    xdot, xp, ok = _state_derivative(params, x, efforts, _split(xp_guess))
-    return xdot[:, 0], _join(xp)[:, 0], ok[0]
+    xdot, w, ok = _state_derivative(params, x, efforts, _warm(xp_guess, x[:6]))
+    return xdot[:, 0], jnp.concatenate([w.lo, w.up])[:, 0], ok[0]
 
 
 @public(shapes={"x": (12,), "xp_guess": (18,), "u0": (6,), "u1": (6,), "dt": ()})
