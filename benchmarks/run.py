@@ -19,6 +19,9 @@ Measures, on this machine and in this run:
 (f) ``ctjax.simulate``, the batched simulator a user calls (status checks, frozen failures
     and all), per trajectory-step: on ``mujoco.rollout``'s batch over all devices, and its
     fast path against ``dynamics="reference"`` (the paper's formulation); full run only;
+(g) work-precision against MuJoCo (``benchmarks/work_precision.py``: error per µs of a
+    closed-loop Eq. 42 batch, keys ``work_precision``, ``min_advantage``,
+    ``work_precision_info``); full run only, null otherwise;
 
 and the peers: MuJoCo (``mj_forward``, ``mj_step`` with RK4, ``mujoco.rollout`` on
 all cores), Pinocchio (``constraintDynamics`` on the bridge model) and the CasADi model
@@ -26,7 +29,8 @@ all cores), Pinocchio (``constraintDynamics`` on the bridge model) and the CasAD
 bridge or package is missing.  Every figure is the median of repeated timings after a
 warm-up, with ``block_until_ready``.  Prints a markdown table and, with ``--json``,
 writes the numbers (keys ``fd_eval_us``, ``rk4_step_us``, ``id_us``, ``simulate_us``,
-``grad_over_forward``, ``compile_s``, ``memory_mb``, ``machine``, ...).
+``grad_over_forward``, ``compile_s``, ``memory_mb``, ``machine`` (with the CPU's vector
+extensions), ...).
 
 ``--quick`` (about 40 s here) measures the forward dynamics (one call, batch 1024), the
 RK4 step and the inverse dynamics at batch 1024, and the peers; it keeps every key, with
@@ -432,6 +436,19 @@ def _unavailable(out, keys, exc):
     out["peers"][keys[0].split("_")[0]] = f"{UNAVAILABLE}: {type(exc).__name__}: {exc}"
 
 
+def bench_work_precision(cfg, out):
+    """(g) accuracy per CPU-second against MuJoCo (``benchmarks/work_precision.py``): the keys
+    ``work_precision``, ``min_advantage`` and ``work_precision_info``; full run only (null
+    otherwise)."""
+    out["work_precision"] = out["min_advantage"] = out["work_precision_info"] = None
+    if not cfg["work_precision"]:
+        return
+    sys.path.insert(0, str(Path(__file__).resolve().parent))
+    import work_precision
+
+    out.update(work_precision.run(work_precision.CONFIGS["full"]))
+
+
 # ----------------------------------------------------------------- report
 def machine() -> dict:
     info = {"platform": platform.platform(), "python": platform.python_version(),
@@ -444,11 +461,26 @@ def machine() -> dict:
                 info["cpu"] = line.split(":", 1)[1].strip()
     except Exception:  # noqa: BLE001
         pass
+    info["vector_extensions"] = vector_extensions()
     try:
         info["load_average"] = os.getloadavg()
     except OSError:
         pass
     return info
+
+
+def vector_extensions(cpuinfo: str = "/proc/cpuinfo") -> list[str]:
+    """The CPU's vector extensions: the ``avx``, ``avx2`` and ``avx512*`` flags of ``cpuinfo``
+    (Linux, x86), else the SIMD features ``platform`` names (e.g. ``["arm64"]``, whose NEON is
+    standard), as a sorted list."""
+    try:
+        for line in Path(cpuinfo).read_text().splitlines():
+            if line.startswith("flags"):
+                flags = line.split(":", 1)[1].split()
+                return sorted(f for f in flags if f in ("avx", "avx2") or f.startswith("avx512"))
+    except OSError:
+        pass
+    return [platform.machine() or platform.processor() or "unknown"]
 
 
 def _fmt(x, unit=""):
@@ -507,15 +539,15 @@ CONFIGS = {
     "full": {"fd_batches": [64, 1024, 4096], "rk4_batch": 1024, "id_batch": 1024,
              "rollout_steps": 1000, "repeats": 15, "inner_single": 20, "inner_peer": 2000,
              "mj_rollout_steps": 100, "sim_batch": 64, "sim_steps": 200, "sim_reference": True,
-             "extras": True, "gradient": True},
+             "extras": True, "gradient": True, "work_precision": True},
     "quick": {"fd_batches": [1024], "rk4_batch": 1024, "id_batch": 1024,
               "rollout_steps": None, "repeats": 5, "inner_single": 10, "inner_peer": 500,
               "mj_rollout_steps": 20, "sim_batch": None, "sim_steps": None, "sim_reference": False,
-              "extras": False, "gradient": False},
+              "extras": False, "gradient": False, "work_precision": False},
     "tiny": {"fd_batches": [64], "rk4_batch": 8, "id_batch": 8, "rollout_steps": 5,
              "repeats": 2, "inner_single": 2, "inner_peer": 20, "mj_rollout_steps": 2,
              "sim_batch": None, "sim_steps": None, "sim_reference": False,
-             "extras": True, "gradient": True},
+             "extras": True, "gradient": True, "work_precision": False},
 }
 
 
@@ -545,6 +577,7 @@ def main(argv=None) -> dict:
     bench_mujoco(params, cfg, out, Q[0])
     bench_pinocchio(params, cfg, out, Q[0], _qdot(params, Q[0], XAD[0]))
     bench_casadi(params, cfg, out, Q[0], XAD[0])
+    bench_work_precision(cfg, out)
     for key in ("mujoco_forward", "pinocchio"):
         out["fd_eval_us"].setdefault(key, UNAVAILABLE)
     for key in ("mujoco_rk4", "mujoco_rollout"):
@@ -552,6 +585,10 @@ def main(argv=None) -> dict:
     out["machine"]["load_average_end"] = os.getloadavg()
     out["total_s"] = time.perf_counter() - t_start
     print(table(out))
+    if out["work_precision"] is not None:
+        import work_precision
+
+        print("\n" + work_precision.table(out) + f"\n\nmin_advantage {out['min_advantage']}")
     print(f"\n{mode} run, {out['total_s']:.0f} s, load average "
           f"{out['machine'].get('load_average')} -> {out['machine']['load_average_end']}")
     if args.json:
