@@ -9,21 +9,26 @@ feed-forward (Eq. 40) of the paper's robot along Eq. 42 plus PD feedback on the 
 :func:`ctjax.simulation.paper_pd_gains` (``omega`` = 30 rad/s, ``zeta`` = 1), applied to a batch of
 robots that differ from the design: the MJCF's robot (:func:`ctjax.bridges.mujoco_bridge.adjusted_params`,
 the inertias MuJoCo accepts, so that every engine integrates the same equations) with the payload
-mass ``m_Q`` drawn in 0.5–1.5 times the paper's and the initial actuator positions off the path
-(seeded).  The feed-forward is a cubic spline through the virtual-work efforts every millisecond
-(smooth, so that no integrator meets a kink; its distance from the virtual-work efforts is
-reported), the same function for every engine.
+mass ``m_Q`` drawn in 0.5–1 times the paper's and the initial actuator positions off the path
+(seeded).  Heavier payloads sag out of the workspace where Eq. 42 stretches ``b3`` to its maximum
+(t = π/4 s): of 16 drawn in 0.5–1.5 times, the 9 from 1.8 kg up left it there, those up to
+1.7 kg did not (ctjax's adaptive runs, every tolerance from 1e-6 to 1e-12).  The feed-forward
+is a cubic spline through the virtual-work efforts every millisecond (smooth, so that no
+integrator meets a kink; its distance from the virtual-work efforts is reported), the same
+function for every engine.
 
-The error of a run is the largest difference, over the batch and over the samples every 10 ms
-(the end included), of the actuator positions ``Xa`` (rad, m) and the platform position
-``(xQ, yQ, zQ)`` (m) from a reference: ctjax's adaptive Dormand–Prince 5(4)
-(:func:`ctjax.rollout_adaptive`) at a tight tolerance, confirmed on a few trajectories by Pinocchio
-(``constraintDynamics`` on the bridge model, 24 coordinates, fixed-step RK4; its own step-halving
-difference reported too).  The error at the end alone is reported beside it.
+The error of a run is the largest difference, over the samples every 10 ms (the end included)
+and over the first ``error_rows`` trajectories, of the actuator positions ``Xa`` (rad, m) and the
+platform position ``(xQ, yQ, zQ)`` (m) from a reference computed on those rows: ctjax's adaptive
+Dormand–Prince 5(4) (:func:`ctjax.rollout_adaptive`) at a tight tolerance, confirmed on a few
+trajectories by Pinocchio (``constraintDynamics`` on the bridge model, 24 coordinates, fixed-step
+RK4; its own step-doubling difference reported too).  The error at the end alone is reported
+beside it.
 
-The cost is wall time per trajectory with every core busy, compile excluded (reported apart):
-ctjax over one CPU device per core (``ctjax.simulate`` with ``mesh=``; the adaptive integrator
-``vmap``-ed under ``shard_map``), MuJoCo by ``mujoco.rollout`` with one thread per core.
+The cost is wall time per trajectory of the whole batch with every core busy, compile excluded
+(reported apart): ctjax over one CPU device per core (``ctjax.simulate`` with batched ``Params``
+and ``mesh=``; the adaptive integrator ``vmap``-ed under ``shard_map``), MuJoCo by
+``mujoco.rollout`` with one thread per core and one ``MjModel`` per trajectory.
 
 Points: ctjax fixed-step RK4 at several steps, ctjax's adaptive integrator at several tolerances;
 MuJoCo (the MJCF export of :mod:`ctjax.bridges.mujoco_bridge`, the PD as the actuators' affine bias
@@ -63,7 +68,7 @@ LEVELS = (1e-3, 1e-4, 1e-5, 1e-6, 1e-7, 1e-8)  # the error levels min_advantage 
 OMEGA, ZETA = 30.0, 1.0  # the Fig. 9-12 pipeline's PD loop (ctjax.paper.paper_forward_check)
 FF_DT = 1e-3  # s: knots of the feed-forward spline
 INIT_SPREAD = (0.01, 0.002)  # initial actuator offsets: std of beta (rad) and b (m), as experiments/sweep_mass.py
-MASS_RANGE = (0.5, 1.5)  # m_Q drawn uniformly in this range times the paper's
+MASS_RANGE = (0.5, 1.0)  # m_Q drawn uniformly in this range times the paper's (see make_problem)
 ATOL_OVER_RTOL = 1e-2  # the adaptive integrator's atol for a given rtol (states of order 0.1-1)
 
 
@@ -167,9 +172,10 @@ def desired(t):
 
 
 def batch_params(problem: Problem) -> ctjax.Params:
-    """The batch's robots as stacked ``Params`` (leading axis B)."""
-    leaves = jax.tree.map(lambda a: jnp.broadcast_to(a, (problem.batch, *jnp.shape(a))), problem.params)
-    return leaves.replace(m_Q=jnp.asarray(problem.m_Q))
+    """The batch's robots as stacked ``Params`` (leading axis B, :func:`ctjax.stack_params`)."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", ctjax.ParamsWarning)
+        return ctjax.stack_params([problem.params.replace(m_Q=float(m)) for m in problem.m_Q])
 
 
 def samples_of(x, xp, every: int) -> np.ndarray:
@@ -195,33 +201,47 @@ def _mesh():
     return Mesh(np.array(devs), ("batch",)) if len(devs) > 1 else None
 
 
+# Both ctjax integrators run with cond_max=None, no singularity screen (MuJoCo has none; the
+# batch stays far from singular, and every step's kinematics is still checked): with batched
+# Params the trajectories are vmapped, and the screen's SVD then becomes a batched LAPACK call,
+# which can deadlock in a process with several CPU devices (docs/known-issues.md).
 def ctjax_fixed(problem: Problem, dt: float, pb=None) -> dict:
-    """ctjax RK4 at step ``dt`` (s) over all CPU devices: ``{samples, seconds, compile_s, ok}``
-    (seconds: the second call's wall time; compile: the first's minus it)."""
+    """ctjax RK4 at step ``dt`` (s) over all CPU devices (``ctjax.simulate`` with batched
+    ``Params``): ``{samples, seconds, ok}``, seconds the call's wall time (the first call at a
+    ``dt`` and a chunk size compiles)."""
     pb = batch_params(problem) if pb is None else pb
     n = int(round(problem.horizon / dt))
     every = int(round(problem.sample_dt / dt))
     if abs(n * dt - problem.horizon) > 1e-12 or abs(every * dt - problem.sample_dt) > 1e-12:
         raise ValueError(f"dt = {dt} does not divide the horizon and the sample interval")
     table = (jnp.array([0.0, problem.horizon]), jnp.zeros((2, 6)))
-    args = (jnp.asarray(problem.Kp), jnp.asarray(problem.Kd), tuple(jnp.asarray(a) for a in problem.ff))
-    mesh = _mesh()
-
-    def run():
-        res = ctjax.simulate(pb, table, dt=dt, n_steps=n, x0=jnp.asarray(problem.x0),
-                             xp0=jnp.asarray(problem.q0[:, :18]), feedback=tracking_law,
-                             feedback_args=args, mesh=mesh)
-        jax.block_until_ready(res.x)
-        return res
-
     t0 = time.perf_counter()
-    run()
-    first = time.perf_counter() - t0
-    t0 = time.perf_counter()
-    res = run()
+    res = ctjax.simulate(pb, table, dt=dt, n_steps=n, x0=jnp.asarray(problem.x0),
+                         xp0=jnp.asarray(problem.q0[:, :18]), feedback=tracking_law,
+                         feedback_args=_law_args(problem), mesh=_mesh(), cond_max=None)
+    jax.block_until_ready(res.x)
     seconds = time.perf_counter() - t0
     return {"samples": samples_of(res.x, res.xp, every), "seconds": seconds,
-            "compile_s": max(first - seconds, 0.0), "ok": int(np.sum(np.asarray(res.ok)))}
+            "ok": int(np.sum(np.asarray(res.ok)))}
+
+
+def ctjax_fixed_compiled(problem: Problem, dt: float, pb=None) -> tuple[dict, float]:
+    """:func:`ctjax_fixed` after a first call on one chunk of the batch (the rows
+    ``ctjax.simulate`` runs per call, the same program): ``(result, compile s)``, the compile
+    being the first call's time less its share of the timed run."""
+    from ctjax.simulation import ROWS_PER_CALL
+    from ctjax.simulation.batch import default_chunk
+
+    chunk = default_chunk(problem.batch, len(jax.devices()), ROWS_PER_CALL)
+    chunk = -(-chunk // len(jax.devices())) * len(jax.devices())
+    part = subset(problem, min(chunk, problem.batch))
+    first = ctjax_fixed(part, dt, jax.tree.map(lambda a: a[:part.batch], pb) if pb is not None else None)
+    r = ctjax_fixed(problem, dt, pb)
+    return r, max(first["seconds"] - r["seconds"] * part.batch / problem.batch, 0.0)
+
+
+def _law_args(problem: Problem):
+    return (jnp.asarray(problem.Kp), jnp.asarray(problem.Kd), tuple(jnp.asarray(a) for a in problem.ff))
 
 
 def _adaptive_fn(n_devices: int):
@@ -234,7 +254,7 @@ def _adaptive_fn(n_devices: int):
     def rows(pb, x0, xp0, t_out, args, rtol, atol):
         def one(p, x, xp):
             return ctjax.rollout_adaptive(p, x, xp, table_t, table_u, t_out, rtol, atol, args,
-                                          feedback=tracking_law, max_steps=1_000_000)
+                                          feedback=tracking_law, max_steps=1_000_000, cond_max=None)
         return jax.vmap(one)(pb, x0, xp0)
 
     if n_devices == 1:
@@ -246,28 +266,45 @@ def _adaptive_fn(n_devices: int):
                                  out_specs=out_specs, check_vma=False))
 
 
-def ctjax_adaptive(problem: Problem, rtol: float, atol: float, fn=None, pb=None) -> dict:
-    """ctjax's Dormand–Prince 5(4) at ``rtol``, ``atol``, reporting every ``sample_dt``:
-    ``{samples, seconds, steps (max accepted over the batch), ok}``; the first call of ``fn``
-    compiles (time it apart)."""
-    fn = _adaptive_fn(len(jax.devices())) if fn is None else fn
+class Adaptive(NamedTuple):
+    """The adaptive rollout compiled for one batch: ``call(rtol, atol)`` and its compile time (s)."""
+
+    call: object
+    compile_s: float
+
+
+def compile_adaptive(problem: Problem, pb=None) -> Adaptive:
+    """:func:`_adaptive_fn` compiled ahead of time for ``problem``'s batch (padded to a multiple
+    of the devices by repeating the last row; the padding is cut from the results)."""
     pb = batch_params(problem) if pb is None else pb
-    t_out = jnp.linspace(0.0, problem.horizon, problem.n_samples)
-    args = (jnp.asarray(problem.Kp), jnp.asarray(problem.Kd), tuple(jnp.asarray(a) for a in problem.ff))
     B, nd = problem.batch, len(jax.devices())
-    pad = (-B) % nd  # shard_map needs equal rows per device: repeat the last row
+    pad = (-B) % nd
 
     def padded(a):
         a = jnp.asarray(a)
         return jnp.concatenate([a, jnp.repeat(a[-1:], pad, 0)]) if pad else a
 
-    inputs = (jax.tree.map(padded, pb), padded(problem.x0), padded(problem.q0[:, :18]))
+    inputs = (jax.tree.map(padded, pb), padded(problem.x0), padded(problem.q0[:, :18]),
+              jnp.linspace(0.0, problem.horizon, problem.n_samples), _law_args(problem))
     t0 = time.perf_counter()
-    res = fn(*inputs, t_out, args, jnp.float64(rtol), jnp.float64(atol))
-    jax.block_until_ready(res.x)
-    seconds = time.perf_counter() - t0
-    return {"samples": samples_of(res.x[:B], res.xp[:B], 1), "seconds": seconds,
-            "steps": int(np.max(np.asarray(res.n_steps[:B]))), "ok": int(np.sum(np.asarray(res.ok[:B])))}
+    compiled = _adaptive_fn(nd).lower(*inputs, jnp.float64(1e-6), jnp.float64(1e-8)).compile()
+    compile_s = time.perf_counter() - t0
+
+    def call(rtol, atol):
+        t0 = time.perf_counter()
+        res = compiled(*inputs, jnp.float64(rtol), jnp.float64(atol))
+        jax.block_until_ready(res.x)
+        seconds = time.perf_counter() - t0
+        return {"samples": samples_of(res.x[:B], res.xp[:B], 1), "seconds": seconds,
+                "steps": int(np.max(np.asarray(res.n_steps[:B]))),
+                "ok": int(np.sum(np.asarray(res.ok[:B])))}
+
+    return Adaptive(call, compile_s)
+
+
+def subset(problem: Problem, n: int) -> Problem:
+    """The first ``n`` trajectories of ``problem``."""
+    return problem._replace(m_Q=problem.m_Q[:n], x0=problem.x0[:n], q0=problem.q0[:n], qd0=problem.qd0[:n])
 
 
 # ------------------------------------------------------------------ Pinocchio
@@ -415,20 +452,25 @@ def pareto_front(points) -> np.ndarray:
     return np.array(front)
 
 
-def cost_at(front: np.ndarray, error) -> np.ndarray:
+def cost_at(front: np.ndarray, error, hold_above: bool = False) -> np.ndarray:
     """Cost of reaching ``error`` on a Pareto front (:func:`pareto_front`), linear in log-log
-    between its points; NaN outside the errors the front spans."""
+    between its points; NaN below its smallest error, and above its largest too unless
+    ``hold_above`` (then the cheapest point's cost: it reaches those errors already)."""
     le, lc = np.log(front[::-1, 0]), np.log(front[::-1, 1])  # errors increasing
     x = np.log(np.asarray(error, float))
-    inside = (x >= le[0] - 1e-12) & (x <= le[-1] + 1e-12)
+    inside = (x >= le[0] - 1e-12) & ((x <= le[-1] + 1e-12) | hold_above)
     return np.where(inside, np.exp(np.interp(x, le, lc)), np.nan)
 
 
 def min_cost_ratio(fast_points, slow_points, lo: float = LEVELS[-1], hi: float = LEVELS[0]) -> dict:
     """The smallest ``cost_slow / cost_fast`` at equal error over the errors in ``[lo, hi]`` that
-    both Pareto fronts span, each curve linear in log-log between its points.  Both log-costs
-    are piecewise linear in log-error, so their difference is, and its minimum lies at a
-    breakpoint of either front or an end of the common range: those are the candidates.
+    both reach, each cost linear in log-log between the points of its Pareto front.
+
+    The slow method counts only within the errors its front spans; the fast one also above its
+    cheapest point's error, at that point's cost (:func:`cost_at` ``hold_above``: an upper bound
+    of its cost there, so the ratio is a lower bound).  Both log-costs are then piecewise linear
+    in log-error, so their difference is, and its minimum lies at a breakpoint of either front or
+    an end of the common range: those are the candidates.
 
     Returns ``{"ratio", "at_error", "range": [low, high]}``, ``None`` each where the fronts share
     no error in ``[lo, hi]``."""
@@ -437,12 +479,12 @@ def min_cost_ratio(fast_points, slow_points, lo: float = LEVELS[-1], hi: float =
     if len(fa) == 0 or len(fb) == 0:
         return none
     low = max(lo, fa[:, 0].min(), fb[:, 0].min())
-    high = min(hi, fa[:, 0].max(), fb[:, 0].max())
+    high = min(hi, fb[:, 0].max())
     if low > high:
         return none
     cand = np.concatenate([[low, high], fa[:, 0], fb[:, 0]])
     cand = cand[(cand >= low) & (cand <= high)]
-    r = cost_at(fb, cand) / cost_at(fa, cand)
+    r = cost_at(fb, cand) / cost_at(fa, cand, hold_above=True)
     k = int(np.nanargmin(r))
     return {"ratio": float(r[k]), "at_error": float(cand[k]), "range": [float(low), float(high)]}
 
@@ -455,13 +497,13 @@ def unreachable(points, levels=LEVELS) -> list:
 
 # ------------------------------------------------------------------ the run
 CONFIGS = {
-    "full": {"batch": 1024, "rk4_dt_ms": [10, 5, 2, 1, 0.5], "rtols": [1e-4, 1e-6, 1e-8, 1e-10],
-             "ref_rtol": 1e-12, "mujoco": {"RK4": [10, 5, 2, 1, 0.5, 0.2], "implicitfast": [5, 2, 1, 0.5, 0.2, 0.1],
-                                           "Euler": [2, 1, 0.5, 0.2, 0.1]},
-             "scan_batch": 16, "scan_dt_ms": [2, 0.5], "pin_rows": 3, "pin_dt_ms": 0.1},
-    "quick": {"batch": 16, "rk4_dt_ms": [10, 2], "rtols": [1e-6, 1e-9], "ref_rtol": 1e-11,
-              "mujoco": {"RK4": [5, 1], "implicitfast": [2, 0.5]}, "scan_batch": 4, "scan_dt_ms": [1],
-              "pin_rows": 1, "pin_dt_ms": 0.5},
+    "full": {"batch": 1024, "error_rows": 64, "rk4_dt_ms": [5, 2, 1], "rtols": [1e-3, 1e-5, 1e-7],
+             "ref_rtol": 1e-11, "ref_atol": 1e-11,
+             "mujoco": {"RK4": [10, 5, 2, 1, 0.5], "implicitfast": [2, 1, 0.5]},
+             "scan_batch": 16, "scan_dt_ms": [1], "pin_rows": 3, "pin_dt_ms": 0.1},
+    "quick": {"batch": 16, "error_rows": 8, "rk4_dt_ms": [5, 2], "rtols": [1e-3, 1e-6], "ref_rtol": 1e-10,
+              "ref_atol": 1e-10, "mujoco": {"RK4": [5, 1], "implicitfast": [2, 0.5]}, "scan_batch": 4,
+              "scan_dt_ms": [1], "pin_rows": 1, "pin_dt_ms": 0.5},
 }
 SCAN = [(r, i) for r in (2.0, 1.0, 5.0) for i in (0.9999, 0.99)]  # (solref timeconst / dt, solimp d)
 
@@ -472,68 +514,70 @@ def _say(msg: str) -> None:
 
 def run(cfg: dict, seed: int = 0) -> dict:
     """Measure every point of ``cfg`` (:data:`CONFIGS`); the JSON's ``work_precision``,
-    ``min_advantage`` and ``work_precision_info``."""
+    ``min_advantage`` and ``work_precision_info``.
+
+    Every method runs the whole batch (its cost); errors are measured on the first
+    ``error_rows`` trajectories, where the reference is computed."""
     t_start = time.perf_counter()
     problem = make_problem(cfg["batch"], seed)
     pb = batch_params(problem)
-    info = {"batch": problem.batch, "horizon_s": problem.horizon, "sample_dt_s": problem.sample_dt,
-            "seed": seed, "devices": len(jax.devices()), "threads_mujoco": os.cpu_count(),
-            "feedforward_spline_rel_error": problem.ff_error, "compile_s": {}, "points": {}}
+    E = min(cfg["error_rows"], problem.batch)
+    info = {"batch": problem.batch, "error_rows": E, "horizon_s": problem.horizon,
+            "sample_dt_s": problem.sample_dt, "seed": seed, "devices": len(jax.devices()),
+            "threads_mujoco": os.cpu_count(), "m_Q_range_kg": [float(problem.m_Q.min()), float(problem.m_Q.max())],
+            "feedforward_spline_rel_error": problem.ff_error, "compile_s": {}, "points": {},
+            "load_average_start": os.getloadavg()}
     _say(f"batch {problem.batch}; feed-forward spline off the virtual-work efforts by {problem.ff_error:.1e} of peak")
 
-    # reference and its confirmation; the adaptive program compiles on its loosest tolerance
-    fn = _adaptive_fn(len(jax.devices()))
-    first = ctjax_adaptive(problem, cfg["rtols"][0], cfg["rtols"][0] * ATOL_OVER_RTOL, fn, pb)
-    ref_atol = cfg["ref_rtol"] * ATOL_OVER_RTOL
-    refr = ctjax_adaptive(problem, cfg["ref_rtol"], ref_atol, fn, pb)
+    # the reference on the error rows, and its confirmation by Pinocchio
+    small = subset(problem, E)
+    ref_prog = compile_adaptive(small)
+    info["compile_s"]["ctjax_adaptive_reference_rows"] = ref_prog.compile_s
+    refr = ref_prog.call(cfg["ref_rtol"], cfg["ref_atol"])
     ref = refr["samples"]
-    if refr["ok"] < problem.batch:
-        raise RuntimeError(f"the reference failed on {problem.batch - refr['ok']} trajectories")
-    pin_rows = list(range(min(cfg["pin_rows"], problem.batch)))
+    if refr["ok"] < E:
+        raise RuntimeError(f"the reference failed on {E - refr['ok']} of {E} trajectories")
+    info["reference"] = {
+        "method": f"ctjax rollout_adaptive (Dormand-Prince 5(4)), rtol {cfg['ref_rtol']:g}, atol {cfg['ref_atol']:g}",
+        "max_accepted_steps": refr["steps"], "seconds": refr["seconds"]}
+    _say(f"reference: {refr['steps']} steps, {refr['seconds']:.1f} s for {E} trajectories")
+    pin_rows = list(range(min(cfg["pin_rows"], E)))
     h = cfg["pin_dt_ms"] * 1e-3
-    pin = {}
     try:
         t0 = time.perf_counter()
-        for r in pin_rows:
-            pin[r] = (pinocchio_rk4(problem, r, h), pinocchio_rk4(problem, r, 2 * h))
+        pin = {r: (pinocchio_rk4(problem, r, h), pinocchio_rk4(problem, r, 2 * h)) for r in pin_rows}
         conf = max(errors(pin[r][0][None], ref[r:r + 1])[0] for r in pin_rows)
         halving = max(errors(pin[r][0][None], pin[r][1][None])[0] for r in pin_rows)
-        info["reference"] = {
-            "method": f"ctjax rollout_adaptive (Dormand-Prince 5(4)), rtol {cfg['ref_rtol']:g}, atol {ref_atol:g}",
-            "max_accepted_steps": refr["steps"],
+        info["reference"].update({
             "confirmation": f"Pinocchio constraintDynamics + RK4 at {h * 1e3:g} ms on {len(pin_rows)} trajectories",
-            "confirmation_max_diff": conf, "confirmation_step_halving_diff": halving,
-            "confirmation_s": time.perf_counter() - t0}
-        _say(f"reference vs Pinocchio RK4 {h * 1e3:g} ms: {conf:.2e} (Pinocchio 2h vs h: {halving:.2e})")
+            "confirmation_max_diff": conf, "confirmation_step_doubling_diff": halving,
+            "confirmation_s": time.perf_counter() - t0})
+        _say(f"reference vs Pinocchio RK4 {h * 1e3:g} ms: {conf:.2e} (Pinocchio {2 * h * 1e3:g} vs {h * 1e3:g} ms: "
+             f"{halving:.2e})")
     except ImportError as exc:
-        info["reference"] = {"confirmation": f"unavailable: {exc}"}
+        info["reference"]["confirmation"] = f"unavailable: {exc}"
+
+    def point(name, r, extra=None):
+        e, e_end = errors(r["samples"][:E], ref)
+        us = 1e6 * r["seconds"] / problem.batch
+        info["points"][name] = {"error": e, "error_end": e_end, "us": us, **(extra or {})}
+        _say(f"{name}: error {e:.2e} (end {e_end:.2e}), {us:.0f} µs/trajectory")
+        return [e, us]
 
     wp = {}
-    # ctjax RK4
+    # ctjax RK4, a compilation per step
     pts = []
     for dt_ms in cfg["rk4_dt_ms"]:
-        r = ctjax_fixed(problem, dt_ms * 1e-3, pb)
-        e, e_end = errors(r["samples"], ref)
-        us = 1e6 * r["seconds"] / problem.batch
-        pts.append([e, us])
-        info["compile_s"][f"ctjax_rk4_{dt_ms:g}ms"] = r["compile_s"]
-        info["points"][f"ctjax RK4 {dt_ms:g} ms"] = {"error": e, "error_end": e_end, "us": us, "ok": r["ok"]}
-        _say(f"ctjax RK4 {dt_ms:g} ms: error {e:.2e} (end {e_end:.2e}), {us:.0f} µs/trajectory, "
-             f"compile {r['compile_s']:.1f} s")
+        r, info["compile_s"][f"ctjax_rk4_{dt_ms:g}ms"] = ctjax_fixed_compiled(problem, dt_ms * 1e-3, pb)
+        pts.append(point(f"ctjax RK4 {dt_ms:g} ms", r, {"ok": r["ok"]}))
     wp["ctjax RK4"] = pts
-    # ctjax adaptive
+    # ctjax adaptive, on the whole batch
+    prog = compile_adaptive(problem, pb)
+    info["compile_s"]["ctjax_adaptive"] = prog.compile_s
     pts = []
-    for k, rtol in enumerate(cfg["rtols"]):
-        r = ctjax_adaptive(problem, rtol, rtol * ATOL_OVER_RTOL, fn, pb)
-        if k == 0:
-            info["compile_s"]["ctjax_adaptive"] = max(first["seconds"] - r["seconds"], 0.0)
-        e, e_end = errors(r["samples"], ref)
-        us = 1e6 * r["seconds"] / problem.batch
-        pts.append([e, us])
-        info["points"][f"ctjax adaptive rtol {rtol:g}"] = {"error": e, "error_end": e_end, "us": us,
-                                                           "ok": r["ok"], "max_accepted_steps": r["steps"]}
-        _say(f"ctjax adaptive rtol {rtol:g}: error {e:.2e} (end {e_end:.2e}), {us:.0f} µs/trajectory, "
-             f"{r['steps']} steps")
+    for rtol in cfg["rtols"]:
+        r = prog.call(rtol, rtol * ATOL_OVER_RTOL)
+        pts.append(point(f"ctjax adaptive rtol {rtol:g}", r, {"ok": r["ok"], "max_accepted_steps": r["steps"]}))
     wp["ctjax adaptive (DP5)"] = pts
 
     # MuJoCo: the closures' settings by a scan on a few trajectories, then the batch
@@ -544,32 +588,23 @@ def run(cfg: dict, seed: int = 0) -> dict:
     except ImportError as exc:
         info["mujoco"] = f"unavailable: {exc}"
         return _finish(wp, info, t_start)
-    scan_problem = problem._replace(m_Q=problem.m_Q[:cfg["scan_batch"]], x0=problem.x0[:cfg["scan_batch"]],
-                                    q0=problem.q0[:cfg["scan_batch"]], qd0=problem.qd0[:cfg["scan_batch"]])
-    scan_ref = ref[:cfg["scan_batch"]]
+    S = min(cfg["scan_batch"], E)
+    scan_problem, scan_ref = subset(problem, S), ref[:S]
     info["mujoco_scan"] = {}
-    for integ, dts in cfg["mujoco"].items():
+    for integ, dts_ms in cfg["mujoco"].items():
         best, best_e = None, np.inf
         for ref_steps, imp in SCAN:
-            s = MujocoSetting(integ, ref_steps, imp)
-            errs = []
-            for dt_ms in cfg["scan_dt_ms"]:
-                r = mujoco_run(scan_problem, mujoco_models(scan_problem, s, dt_ms * 1e-3), dt_ms * 1e-3)
-                errs.append(errors(r["samples"], scan_ref)[0])
-            info["mujoco_scan"][s.label] = dict(zip([f"{d:g} ms" for d in cfg["scan_dt_ms"]], errs, strict=True))
+            st = MujocoSetting(integ, ref_steps, imp)
+            errs = [errors(mujoco_run(scan_problem, mujoco_models(scan_problem, st, d * 1e-3), d * 1e-3)["samples"],
+                           scan_ref)[0] for d in cfg["scan_dt_ms"]]
+            info["mujoco_scan"][st.label] = dict(zip([f"{d:g} ms" for d in cfg["scan_dt_ms"]], errs, strict=True))
             score = float(np.exp(np.mean(np.log(np.maximum(errs, 1e-300)))))
-            _say(f"scan {s.label}: errors {', '.join(f'{x:.2e}' for x in errs)}")
+            _say(f"scan {st.label}: errors {', '.join(f'{x:.2e}' for x in errs)} ({S} trajectories)")
             if score < best_e:
-                best, best_e = s, score
-        pts = []
-        for dt_ms in dts:
-            r = mujoco_run(problem, mujoco_models(problem, best, dt_ms * 1e-3), dt_ms * 1e-3)
-            e, e_end = errors(r["samples"], ref)
-            us = 1e6 * r["seconds"] / problem.batch
-            pts.append([e, us])
-            info["points"][f"{best.label} {dt_ms:g} ms"] = {"error": e, "error_end": e_end, "us": us}
-            _say(f"{best.label} {dt_ms:g} ms: error {e:.2e} (end {e_end:.2e}), {us:.0f} µs/trajectory")
-        wp[best.label] = pts
+                best, best_e = st, score
+        wp[best.label] = [point(f"{best.label} {d:g} ms",
+                                mujoco_run(problem, mujoco_models(problem, best, d * 1e-3), d * 1e-3))
+                          for d in dts_ms]
     return _finish(wp, info, t_start)
 
 
@@ -582,6 +617,7 @@ def _finish(wp: dict, info: dict, t_start: float) -> dict:
     info["mujoco_unreachable_levels"] = unreachable(theirs) if theirs else None
     info["ctjax_unreachable_levels"] = unreachable(ours)
     info["total_s"] = time.perf_counter() - t_start
+    info["load_average_end"] = os.getloadavg()
     return {"work_precision": wp, "min_advantage": adv["ratio"], "work_precision_info": info}
 
 

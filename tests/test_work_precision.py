@@ -53,13 +53,28 @@ def test_min_ratio_at_an_inner_breakpoint_and_dominated_points_dropped():
         np.sqrt(6.0 * 30.0), rel=EXACT)
 
 
+def test_levels_above_the_fast_methods_cheapest_point_cost_that_point():
+    """fast reaches only [1e-9, 1e-6], slow [1e-7, 1e-2]: above 1e-6 fast costs what its
+    cheapest point costs, so the ratio there is slow(e) / fast(1e-6), smallest at 1e-3:
+    50 (1e-3)^-1/2 / (2 (1e-6)^-1/4) = 25."""
+    fast = _power(2.0, 0.25, [1e-9, 1e-8, 1e-6])
+    slow = _power(50.0, 0.5, [1e-7, 1e-5, 1e-2])
+    got = wpm.min_cost_ratio(fast, slow)
+    assert got["range"] == pytest.approx([1e-7, 1e-3], rel=EXACT)
+    assert got["at_error"] == pytest.approx(1e-3, rel=EXACT)
+    assert got["ratio"] == pytest.approx(25.0, rel=EXACT)
+    # ... and not the other way round: the slow method counts only where it has points
+    assert wpm.min_cost_ratio(slow, fast)["range"] == pytest.approx([1e-7, 1e-6], rel=EXACT)
+
+
 def test_no_common_level_and_unreachable_levels():
-    fast = _power(1.0, 0.25, [1e-9, 1e-7])
-    slow = _power(1.0, 0.5, [1e-5, 1e-4, np.inf])  # a diverged point counts for nothing
+    fast = _power(1.0, 0.25, [1e-4, 1e-3])
+    slow = _power(1.0, 0.5, [1e-7, 1e-6, np.inf])  # a diverged point counts for nothing
     assert wpm.min_cost_ratio(fast, slow) == {"ratio": None, "at_error": None, "range": None}
-    assert wpm.unreachable(slow) == [1e-6, 1e-7, 1e-8]
-    assert wpm.unreachable(fast) == []
-    assert np.isnan(wpm.cost_at(wpm.pareto_front(slow), 1e-6))
+    assert wpm.unreachable(slow) == [1e-8]
+    assert wpm.unreachable(fast) == [1e-5, 1e-6, 1e-7, 1e-8]
+    assert np.isnan(wpm.cost_at(wpm.pareto_front(slow), 1e-8))
+    assert np.isnan(wpm.cost_at(wpm.pareto_front(slow), 1e-5))
 
 
 def test_feedforward_spline_matches_scipy():
