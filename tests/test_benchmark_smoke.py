@@ -89,3 +89,17 @@ def test_quick_table_names_what_it_skips():
     text = bench.table(out)
     assert "not measured in this mode" in text
     assert "None" not in text
+
+
+def test_machine_names_the_vector_extensions(tmp_path):
+    """``machine()["vector_extensions"]``: the avx flags of /proc/cpuinfo (here a written one),
+    and the platform's name where there is no such file."""
+    import platform
+
+    bench = _bench_module()
+    cpuinfo = tmp_path / "cpuinfo"
+    cpuinfo.write_text("processor\t: 0\nflags\t\t: fpu sse2 avx fma avx2 avx512f avx512_vnni avx512bw\n")
+    assert bench.vector_extensions(str(cpuinfo)) == ["avx", "avx2", "avx512_vnni", "avx512bw", "avx512f"]
+    assert bench.vector_extensions(str(tmp_path / "absent")) == [platform.machine() or platform.processor()
+                                                                 or "unknown"]
+    assert isinstance(bench.machine()["vector_extensions"], list)

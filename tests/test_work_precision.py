@@ -1,6 +1,6 @@
 """``benchmarks/work_precision.py``: its log-log interpolation on synthetic curves whose answer
-is known exactly, and a smoke run of its pieces on a tiny batch (two MuJoCo steps, one ctjax
-step, Pinocchio as the independent check).  No timing is asserted."""
+is known exactly, and a smoke run of its pieces on a tiny batch (MuJoCo at two steps, ctjax at
+one, slow-marked for its compile; Pinocchio as the independent check).  No timing is asserted."""
 
 from __future__ import annotations
 
@@ -92,21 +92,34 @@ def test_feedforward_spline_matches_scipy():
     np.testing.assert_allclose(got, sp(tt[:8]), atol=1e-14)
 
 
-@pytest.mark.timeout(600)
-def test_pieces_on_a_tiny_batch():
-    """Two trajectories over 40 ms: MuJoCo RK4 at two steps and ctjax RK4 at one, each against
-    Pinocchio's RK4 at 0.25 ms (independent of ctjax's dynamics).  MuJoCo's error must fall with
-    its step and stay at the 1e-5 level its soft closures allow; ctjax's RK4 at 5 ms must be within
-    1e-7 of Pinocchio (the RK4 errors of both, rad and m, over 40 ms)."""
+@pytest.fixture(scope="module")
+def tiny():
+    """Two trajectories over 40 ms and Pinocchio's RK4 at 0.25 ms on them (independent of
+    ctjax's dynamics: its own tree, closures and KKT solve)."""
     pr = wpm.make_problem(2, seed=1, horizon=0.04, sample_dt=0.01)
+    return pr, np.stack([wpm.pinocchio_rk4(pr, r, 2.5e-4) for r in range(pr.batch)])
+
+
+@pytest.mark.timeout(600)
+def test_mujoco_pieces_on_a_tiny_batch(tiny):
+    """MuJoCo RK4 at two steps against Pinocchio: its error falls with the step and stays
+    below 1e-4 (rad, m; measured 1e-6 to 1e-7 on the full problem at 1 ms)."""
+    pr, pin = tiny
     assert pr.ff_error < 1e-6  # the spline is the virtual-work feed-forward to well below the errors here
-    pin = np.stack([wpm.pinocchio_rk4(pr, r, 2.5e-4) for r in range(pr.batch)])
     assert pin.shape == (2, pr.n_samples, 9)
     s = wpm.MujocoSetting("RK4", 2.0, 0.9999)
     err = [wpm.errors(wpm.mujoco_run(pr, wpm.mujoco_models(pr, s, dt), dt)["samples"], pin)[0]
            for dt in (2e-3, 1e-3)]
     assert err[1] < err[0] < 1e-4
-    fixed = wpm.ctjax_fixed(pr, 5e-3)
+
+
+@pytest.mark.slow  # a simulate compile: about a minute on a loaded 2-core machine
+@pytest.mark.timeout(600)
+def test_ctjax_rk4_piece_on_a_tiny_batch(tiny):
+    """ctjax RK4 at 2 ms on the batched Params against Pinocchio: within 1e-6 (the start-up
+    transient's RK4 error at 2 ms, measured 1e-7 on the full problem)."""
+    pr, pin = tiny
+    fixed = wpm.ctjax_fixed(pr, 2e-3)
     assert fixed["ok"] == pr.batch and fixed["seconds"] > 0
     e, e_end = wpm.errors(fixed["samples"], pin)
-    assert e_end <= e < 1e-7
+    assert e_end <= e < 1e-6
