@@ -33,7 +33,7 @@ and ``mesh=``; the adaptive integrator ``vmap``-ed under ``shard_map``), MuJoCo 
 Points: ctjax fixed-step RK4 at several steps, ctjax's adaptive integrator at several tolerances;
 MuJoCo (the MJCF export of :mod:`ctjax.bridges.mujoco_bridge`, the PD as the actuators' affine bias
 ``-Kp q - Kd q̇``, evaluated at every integrator stage, and the feed-forward plus ``Kp Xa_d + Kd
-Ẋa_d`` as controls held over each step, sampled at its midpoint) with RK4, Euler and implicitfast
+Ẋa_d`` as controls held over each step, sampled at its midpoint) with RK4 and implicitfast
 at several steps, with the loop closures' ``solref``/``solimp`` chosen by a scan on a few
 trajectories (MuJoCo's loop closures are soft equality constraints).
 
@@ -69,6 +69,7 @@ OMEGA, ZETA = 30.0, 1.0  # the Fig. 9-12 pipeline's PD loop (ctjax.paper.paper_f
 FF_DT = 1e-3  # s: knots of the feed-forward spline
 INIT_SPREAD = (0.01, 0.002)  # initial actuator offsets: std of beta (rad) and b (m), as experiments/sweep_mass.py
 MASS_RANGE = (0.5, 1.0)  # m_Q drawn uniformly in this range times the paper's (see make_problem)
+DIVERGED = 1.0  # rad or m: an error this large is a run that diverged (left out of the figure)
 ATOL_OVER_RTOL = 1e-2  # the adaptive integrator's atol for a given rtol (states of order 0.1-1)
 
 
@@ -439,8 +440,9 @@ def mujoco_run(problem: Problem, models, dt: float, max_state_mb: float = 64.0) 
 # ------------------------------------------------------------------ interpolation
 def pareto_front(points) -> np.ndarray:
     """The points ``[[error, cost], ...]`` no other point beats in both, sorted by cost (error
-    then falls strictly); non-finite or non-positive errors are left out.  (N, 2)."""
-    p = np.array([q for q in points if np.isfinite(q[0]) and q[0] > 0 and np.isfinite(q[1])], float)
+    then falls strictly); non-finite or non-positive errors and diverged runs (error at least
+    :data:`DIVERGED`) are left out.  (N, 2)."""
+    p = np.array([q for q in points if 0 < q[0] < DIVERGED and np.isfinite(q[1])], float)
     if p.size == 0:
         return np.zeros((0, 2))
     p = p[np.lexsort((p[:, 0], p[:, 1]))]
@@ -631,10 +633,11 @@ def figure(result: dict, path: Path) -> None:
     fig, ax = plt.subplots(figsize=(7.5, 5.2), constrained_layout=True)
     markers = iter("osD^v<>p*")
     for name, pts in result["work_precision"].items():
-        p = np.array([q for q in pts if np.isfinite(q[0])])
+        p = np.array([q for q in pts if q[0] < DIVERGED])
+        lost = len(pts) - len(p)
         if p.size:
-            ax.loglog(p[:, 1], p[:, 0], marker=next(markers), label=name,
-                      ls="-" if name.startswith("ctjax") else "--")
+            ax.loglog(p[:, 1], p[:, 0], marker=next(markers), ls="-" if name.startswith("ctjax") else "--",
+                      label=name + (f" ({lost} diverged, not shown)" if lost else ""))
     for lv in LEVELS:
         ax.axhline(lv, color="0.85", lw=0.6, zorder=0)
     info = result["work_precision_info"]

@@ -37,13 +37,14 @@ def test_min_ratio_at_an_inner_breakpoint_and_dominated_points_dropped():
     """slow = fast · r with log r linear in log e between r(1e-2) = 20, r(1e-5) = 6, r(1e-8) = 30:
     both curves are then exact under log-log interpolation and the minimum is 6 at 1e-5, whatever
     the points a Pareto front drops (a slower and less accurate one) or the scatter of the
-    accurate method's own points along its line."""
+    accurate method's own points along its line, or a diverged run."""
     def fast_cost(e):
         return 3.0 * e ** -0.2
 
     fast = [[e, fast_cost(e)] for e in (1e-1, 3e-4, 2e-7, 1e-9)]
     slow = [[e, fast_cost(e) * r] for e, r in ((1e-2, 20.0), (1e-5, 6.0), (1e-8, 30.0))]
     slow.append([2e-2, 10 * fast_cost(1e-8) * 30.0])  # dominated: worse in both
+    slow.append([4e23, 1.0])  # diverged: the cheapest, and no point of the front
     got = wpm.min_cost_ratio(fast, slow)
     assert got["ratio"] == pytest.approx(6.0, rel=EXACT)
     assert got["at_error"] == pytest.approx(1e-5, rel=EXACT)
