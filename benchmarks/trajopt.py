@@ -1,12 +1,23 @@
-"""The minimum-effort problem solved by ctjax and by CasADi + IPOPT.
+"""The minimum-effort problem solved by ctjax and by two IPOPT baselines.
 
 Same machine, same run, same discretised problem (the defaults of
 ``ctjax.optimize.TrajOptProblem``: T = 1 s, 50 intervals, RK4 1 ms) and the same start
-point (the quintic rest-to-rest guess with its inverse-dynamics efforts).  Prints side
-by side: cost, constraint violation, iterations, compile (or NLP build) time, solve
-time; then a batch of goals (default 64) solved by one vmapped ctjax call against the
-same goals solved one after another by IPOPT (``--ipopt-batch K`` solves only the first
-K of them and reports the time per goal of those).
+point (the quintic rest-to-rest guess with its inverse-dynamics efforts).  The rows:
+
+* ``ctjax``: ctjax's SQP (:func:`ctjax.optimize.compile_solver`);
+* ``ipopt_casadi``: CasADi + IPOPT as CasADi is meant to be used (:mod:`ctjax.ipopt_casadi`:
+  the RK4 step one flat SX expression, the loop closure at the nodes as NLP variables and
+  constraints, ``map``/``mapaccum`` over segments and steps);
+* ``ipopt_jax``: IPOPT driven by ctjax's own jitted continuity, Jacobian and Hessian
+  (:mod:`ctjax.ipopt_jax`), so that solver and evaluation speed are measured apart;
+* ``ipopt`` (``--ipopt-rootfinder`` or ``--ipopt-warm``): the Opti-stack baseline with a root
+  finder at every RK4 stage (:mod:`ctjax.ipopt_baseline`).
+
+Each prints cost, its difference to ctjax's, the violation (its own, and by ctjax's
+continuity at its answer), iterations, set-up (compile or NLP build) and solve times, seconds
+per iteration; then a batch of goals (default 64) solved by one vmapped ctjax call against
+the same goals solved one after another by ``ipopt_jax`` (``--ipopt-batch K`` solves only
+the first K of them and reports the time per goal of those).
 
     PYTHONPATH=. python benchmarks/trajopt.py                 # full problem
     PYTHONPATH=. python benchmarks/trajopt.py --quick         # the test's small problem
@@ -20,6 +31,7 @@ import dataclasses
 import json
 import os
 import platform
+import sys
 import time
 from pathlib import Path
 
@@ -30,11 +42,14 @@ import numpy as np
 import ctjax
 from ctjax import fast
 from ctjax.ipopt_baseline import IpoptBaseline
+from ctjax.ipopt_casadi import CASADI_HESSIANS, CasadiIpopt
+from ctjax.ipopt_jax import JAX_HESSIANS, JaxIpopt
 from ctjax.optimize import (
     SolverOptions,
     TrajOptProblem,
     check_goal,
     compile_solver,
+    continuity,
     goal_actuators,
     goal_pose,
     initial_guess,
@@ -57,6 +72,32 @@ def batch_goals(params, problem, n, seed=0):
     return np.stack(out)
 
 
+def ctjax_violation(params, problem, efforts, nodes, xp):
+    """Max-norm of ctjax's continuity residuals (fast path, warm starts ``xp`` (N, 18)) and the
+    limits' excess at node efforts (N+1, 6) and node states (N+1, 12): every row's answer
+    measured by the same function."""
+    U, X = jnp.asarray(efforts), jnp.asarray(nodes)
+    c, _, ok = _continuity(params, problem, X[0], X[-1], U, X[1:-1], jnp.asarray(xp))
+    b_min, b_max, beta_max = (float(np.asarray(v)) for v in problem.limits(params))
+    inner = np.asarray(nodes)[1:-1]
+    excess = 0.0 if not len(inner) else max(
+        0.0, float(np.abs(inner[:, :3]).max()) - beta_max, float(inner[:, 3:6].max()) - b_max,
+        b_min - float(inner[:, 3:6].min()))
+    return max(float(jnp.max(jnp.abs(c))), excess) if bool(ok) else float("inf")
+
+
+_continuity = jax.jit(continuity, static_argnums=1)
+
+
+def _row(res, ref_cost, common_violation, **extra):
+    """A baseline's row from its :class:`~ctjax.ipopt_baseline.IpoptResult`."""
+    return dict(cost=res.cost, cost_diff=abs(res.cost - ref_cost),
+                relative_cost=abs(res.cost - ref_cost) / abs(ref_cost), violation=res.violation,
+                violation_ctjax=common_violation, iterations=res.iterations, setup_s=res.build_s,
+                solve_s=res.solve_s, s_per_iter=res.solve_s / max(res.iterations, 1),
+                converged=res.success, status=res.status, **extra)
+
+
 def main(argv=None):
     ctjax.configure(cache=False)  # one XLA thread; no disk cache: compile times are measured
     ap = argparse.ArgumentParser(description=__doc__,
@@ -69,19 +110,33 @@ def main(argv=None):
     ap.add_argument("--jax-hessian", default="gauss-newton", choices=("exact", "gauss-newton"),
                     help="ctjax's Hessian (SolverOptions.hessian)")
     ap.add_argument("--progress", action="store_true", help="print each solver's iterations")
-    ap.add_argument("--ipopt-hessian", default="exact", choices=("exact", "limited-memory"))
+    ap.add_argument("--baselines", default="casadi,jax",
+                    help="comma-separated: casadi (ipopt_casadi), jax (ipopt_jax); '' for none")
+    ap.add_argument("--casadi-hessian", default="gauss-newton", choices=CASADI_HESSIANS,
+                    help="ipopt_casadi's Hessian")
+    ap.add_argument("--casadi-jit", action="store_true", help="ipopt_casadi: CasADi C code generation")
+    ap.add_argument("--ipopt-jax-hessian", default="gauss-newton", choices=JAX_HESSIANS,
+                    help="ipopt_jax's Hessian")
     ap.add_argument("--ipopt-max-time", type=float, default=None,
-                    help="IPOPT wall-time limit per solve, s (its time is then a lower bound)")
-    ap.add_argument("--ipopt-jit", action="store_true", help="CasADi C code generation")
+                    help="IPOPT wall-time limit per solve, s, every baseline (its time is then a lower bound)")
+    ap.add_argument("--ipopt-rootfinder", action="store_true",
+                    help="also the Opti-stack baseline with a root finder per RK4 stage (row 'ipopt')")
+    ap.add_argument("--ipopt-hessian", default="exact", choices=("exact", "limited-memory"),
+                    help="the 'ipopt' row's Hessian")
+    ap.add_argument("--ipopt-jit", action="store_true", help="the 'ipopt' row: CasADi C code generation")
     ap.add_argument("--ipopt-warm", action="store_true",
-                    help="also start IPOPT at ctjax's answer (is it a KKT point of IPOPT's NLP, "
-                         "at the same cost?); its own row 'ipopt_warm'")
+                    help="also start the 'ipopt' row's NLP at ctjax's answer (is it a KKT point of "
+                         "IPOPT's NLP, at the same cost?); its own row 'ipopt_warm'")
     ap.add_argument("--ipopt-warm-max-time", type=float, default=None,
                     help="IPOPT's wall-clock limit for the warm start, s")
     ap.add_argument("--jax-batch-max-iter", type=int, default=None,
                     help="ctjax trial-point limit in the batch part (default: --jax-max-iter's)")
     ap.add_argument("--output", type=Path, default=None, help="write results.json here")
     args = ap.parse_args(argv)
+    baselines = [b for b in args.baselines.split(",") if b]
+    bad = set(baselines) - {"casadi", "jax"}
+    if bad:
+        ap.error(f"--baselines: unknown {sorted(bad)}")
     params = ctjax.Params.paper()
     problem = SMALL if args.quick else TrajOptProblem()
     opts = SolverOptions(progress=args.progress, hessian=args.jax_hessian,
@@ -91,6 +146,10 @@ def main(argv=None):
     print(f"problem: T = {problem.T} s, {problem.n_intervals} intervals, dt = {problem.dt} s")
     xa = check_goal(params, problem)
     init = jax.block_until_ready(initial_guess(params, problem, xa))
+    init_np = tuple(np.asarray(v) for v in init)
+    xp_warm = init_np[2][:-1]
+    common = lambda e, x: ctjax_violation(params, problem, e, x, xp_warm)  # noqa: E731
+    pl = 5 if args.progress else 0
 
     # ---- ctjax
     solver = compile_solver(params, problem, opts, xa, init)
@@ -98,51 +157,68 @@ def main(argv=None):
     t0 = time.perf_counter()
     r = jax.block_until_ready(solver(params, xa, init))
     jax_solve = time.perf_counter() - t0
-    rows = {"ctjax": dict(cost=float(r.cost), violation=float(r.violation),
+    ref = float(r.cost)
+    rows = {"ctjax": dict(cost=ref, cost_diff=0.0, relative_cost=0.0,
+                          violation=float(r.violation),
+                          violation_ctjax=common(r.efforts, r.nodes),
                           iterations=int(r.iterations), evaluations=int(r.evaluations),
-                          compile_s=jax_compile,
-                          solve_s=jax_solve, converged=bool(r.converged),
-                          hessian=opts.hessian)}
-    # ---- IPOPT
-    print(f"ctjax: cost {float(r.cost):.10g}, violation {float(r.violation):.2e}, "
+                          setup_s=jax_compile, compile_s=jax_compile, solve_s=jax_solve,
+                          s_per_iter=jax_solve / max(int(r.iterations), 1),
+                          converged=bool(r.converged), status="", hessian=opts.hessian)}
+    print(f"ctjax: cost {ref:.10g}, violation {float(r.violation):.2e}, "
           f"{int(r.iterations)} steps, compile {jax_compile:.1f} s, solve {jax_solve:.1f} s",
           flush=True)
-    base = IpoptBaseline(params, problem, hessian=args.ipopt_hessian, jit=args.ipopt_jit,
-                         max_wall_time=args.ipopt_max_time, print_level=5 if args.progress else 0)
-    init_np = tuple(np.asarray(v) for v in init)
-    ip = base.solve(np.asarray(xa), init_np)
-    rows["ipopt"] = dict(cost=ip.cost, violation=ip.violation, iterations=ip.iterations,
-                         compile_s=ip.build_s, solve_s=ip.solve_s, converged=ip.success,
-                         status=ip.status)
+    # ---- IPOPT on ctjax's derivatives
+    jb = None
+    if "jax" in baselines or args.batch:
+        jb = JaxIpopt(params, problem, hessian=args.ipopt_jax_hessian, print_level=pl,
+                      max_wall_time=args.ipopt_max_time)
+    if "jax" in baselines:
+        ij = jb.solve(np.asarray(xa), init_np)
+        rows["ipopt_jax"] = _row(ij, ref, common(ij.efforts, ij.nodes),
+                                 hessian=args.ipopt_jax_hessian, eval_s=ij.history["eval_s"],
+                                 ipopt_own_s=ij.solve_s - ij.history["eval_s"],
+                                 eval_calls=ij.history["eval_calls"])
+        print(f"ipopt_jax: cost {ij.cost:.10g}, {ij.iterations} iterations, {ij.status}, "
+              f"build {ij.build_s:.1f} s, solve {ij.solve_s:.1f} s", flush=True)
+    # ---- CasADi + IPOPT
+    if "casadi" in baselines:
+        cb = CasadiIpopt(params, problem, hessian=args.casadi_hessian, jit=args.casadi_jit,
+                         print_level=pl, max_wall_time=args.ipopt_max_time)
+        print(f"ipopt_casadi: NLP built in {cb.build_s:.1f} s", flush=True)
+        ic = cb.solve(np.asarray(xa), init_np)
+        rows["ipopt_casadi"] = _row(ic, ref, common(ic.efforts, ic.nodes),
+                                    hessian=args.casadi_hessian, jit=args.casadi_jit)
+        print(f"ipopt_casadi: cost {ic.cost:.10g}, {ic.iterations} iterations, {ic.status}, "
+              f"solve {ic.solve_s:.1f} s", flush=True)
+    # ---- the root-finder baseline (slow on the full problem)
+    if args.ipopt_rootfinder or args.ipopt_warm:
+        base = IpoptBaseline(params, problem, hessian=args.ipopt_hessian, jit=args.ipopt_jit,
+                             max_wall_time=args.ipopt_max_time, print_level=pl)
+        if args.ipopt_rootfinder:
+            ip = base.solve(np.asarray(xa), init_np)
+            rows["ipopt"] = _row(ip, ref, common(ip.efforts, ip.nodes), hessian=args.ipopt_hessian)
     if args.ipopt_warm:
         # the root finder's warm starts: ctjax's passive coordinates at its own nodes
         fk = jax.jit(fast.forward_kinematics_batch)(params, r.nodes[:, :6], init[2])
         warm = IpoptBaseline(params, problem, hessian=args.ipopt_hessian, jit=args.ipopt_jit,
-                             max_wall_time=args.ipopt_warm_max_time,
-                             print_level=5 if args.progress else 0, model=base.model)
+                             max_wall_time=args.ipopt_warm_max_time, print_level=pl,
+                             model=base.model)
         iw = warm.solve(np.asarray(xa), (np.asarray(r.efforts), np.asarray(r.nodes),
                                          np.asarray(fk.q[:, :18])), warm=True)
-        rows["ipopt_warm"] = dict(cost=iw.cost, violation=iw.violation,
-                                  iterations=iw.iterations, compile_s=iw.build_s,
-                                  solve_s=iw.solve_s, converged=iw.success, status=iw.status,
+        rows["ipopt_warm"] = _row(iw, ref, common(iw.efforts, iw.nodes),
                                   start_cost=iw.history["cost"][0] if iw.history["cost"] else None,
                                   start_violation=(iw.history["violation"][0]
                                                    if iw.history["violation"] else None))
-    print(f"\n{'':10s}{'cost':>16s}{'violation':>12s}{'iters':>7s}{'compile s':>11s}"
-          f"{'solve s':>10s}")
+    print(f"\n{'':13s}{'cost':>15s}{'|dcost|':>10s}{'violation':>11s}{'(ctjax)':>10s}{'iters':>7s}"
+          f"{'setup s':>9s}{'solve s':>9s}{'s/iter':>8s}")
     for k, v in rows.items():
-        print(f"{k:10s}{v['cost']:16.10g}{v['violation']:12.2e}{v['iterations']:7d}"
-              f"{v['compile_s']:11.2f}{v['solve_s']:10.2f}  "
-              f"{'converged' if v['converged'] else 'NOT converged'} {v.get('status', '')}")
-    rel = abs(rows["ctjax"]["cost"] - rows["ipopt"]["cost"]) / rows["ipopt"]["cost"]
-    print(f"relative cost difference {rel:.2e}; solve-time ratio ctjax/ipopt "
-          f"{jax_solve / ip.solve_s:.3f}")
-    result = {"problem": dataclasses.asdict(problem), "single": rows, "relative_cost": rel}
-    if args.ipopt_warm:
-        w = rows["ipopt_warm"]
-        result["relative_cost_warm"] = abs(rows["ctjax"]["cost"] - w["cost"]) / w["cost"]
-        print(f"IPOPT started at ctjax's answer: {w['status']}, relative cost difference "
-              f"{result['relative_cost_warm']:.2e}")
+        print(f"{k:13s}{v['cost']:15.10g}{v['cost_diff']:10.1e}{v['violation']:11.1e}"
+              f"{v['violation_ctjax']:10.1e}{v['iterations']:7d}{v['setup_s']:9.1f}{v['solve_s']:9.1f}"
+              f"{v['s_per_iter']:8.2f}  {'converged' if v['converged'] else 'NOT converged'} "
+              f"{v.get('status', '')}")
+    result = {"problem": dataclasses.asdict(problem), "single": rows,
+              "command": "benchmarks/trajopt.py " + " ".join(argv if argv is not None else sys.argv[1:])}
 
     # ---- batch
     if args.batch:
@@ -161,7 +237,7 @@ def main(argv=None):
         ip_times, ip_costs, ip_ok = [], [], []
         for g, i0 in zip(goals[:k_ip], inits[:k_ip], strict=True):
             t0 = time.perf_counter()
-            res = base.solve(g, i0)
+            res = jb.solve(g, i0)
             ip_times.append(time.perf_counter() - t0)
             ip_costs.append(res.cost)
             ip_ok.append(res.success and res.violation <= 1e-6)
@@ -171,13 +247,14 @@ def main(argv=None):
               f"{b_solve:.2f} s = {b_solve / len(goals):.3f} s/goal, converged "
               f"{int(np.asarray(rb.converged).sum())}/{len(goals)}, max violation "
               f"{float(np.asarray(rb.violation).max()):.1e}")
-        print(f"IPOPT one at a time ({k_ip} solves): {np.sum(ip_times):.2f} s = "
+        print(f"ipopt_jax one at a time ({k_ip} solves): {np.sum(ip_times):.2f} s = "
               f"{np.mean(ip_times):.3f} s/goal, solved {sum(ip_ok)}/{k_ip}; max relative "
               f"cost difference {rel_b.max():.2e}")
         result["batch"] = dict(goals=len(goals), jax_compile_s=b_compile, jax_solve_s=b_solve,
                                jax_per_goal_s=b_solve / len(goals),
                                jax_converged=int(np.asarray(rb.converged).sum()),
-                               ipopt_solves=k_ip, ipopt_per_goal_s=float(np.mean(ip_times)),
+                               ipopt="ipopt_jax", ipopt_solves=k_ip,
+                               ipopt_per_goal_s=float(np.mean(ip_times)),
                                ipopt_solved=int(sum(ip_ok)),
                                max_relative_cost=float(rel_b.max()))
     if args.output:
@@ -186,7 +263,7 @@ def main(argv=None):
     return result
 
 
-__all__ = ["main", "batch_goals", "goal_actuators", "goal_pose"]
+__all__ = ["main", "batch_goals", "ctjax_violation", "goal_actuators", "goal_pose"]
 
 if __name__ == "__main__":
     main()
