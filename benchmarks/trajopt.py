@@ -150,6 +150,16 @@ def main(argv=None):
     xp_warm = init_np[2][:-1]
     common = lambda e, x: ctjax_violation(params, problem, e, x, xp_warm)  # noqa: E731
     pl = 5 if args.progress else 0
+    rows = {}
+    command = "benchmarks/trajopt.py " + " ".join(argv if argv is not None else sys.argv[1:])
+
+    def save(result):  # after every row, so that a run cut short keeps the rows it finished
+        if args.output:
+            args.output.mkdir(parents=True, exist_ok=True)
+            (args.output / "results.json").write_text(json.dumps(result, indent=2))
+
+    partial = lambda: save({"problem": dataclasses.asdict(problem), "single": rows,  # noqa: E731
+                            "command": command})
 
     # ---- ctjax
     solver = compile_solver(params, problem, opts, xa, init)
@@ -158,13 +168,14 @@ def main(argv=None):
     r = jax.block_until_ready(solver(params, xa, init))
     jax_solve = time.perf_counter() - t0
     ref = float(r.cost)
-    rows = {"ctjax": dict(cost=ref, cost_diff=0.0, relative_cost=0.0,
+    rows["ctjax"] = dict(cost=ref, cost_diff=0.0, relative_cost=0.0,
                           violation=float(r.violation),
                           violation_ctjax=common(r.efforts, r.nodes),
                           iterations=int(r.iterations), evaluations=int(r.evaluations),
                           setup_s=jax_compile, compile_s=jax_compile, solve_s=jax_solve,
                           s_per_iter=jax_solve / max(int(r.iterations), 1),
-                          converged=bool(r.converged), status="", hessian=opts.hessian)}
+                          converged=bool(r.converged), status="", hessian=opts.hessian)
+    partial()
     print(f"ctjax: cost {ref:.10g}, violation {float(r.violation):.2e}, "
           f"{int(r.iterations)} steps, compile {jax_compile:.1f} s, solve {jax_solve:.1f} s",
           flush=True)
@@ -179,6 +190,7 @@ def main(argv=None):
                                  hessian=args.ipopt_jax_hessian, eval_s=ij.history["eval_s"],
                                  ipopt_own_s=ij.solve_s - ij.history["eval_s"],
                                  eval_calls=ij.history["eval_calls"])
+        partial()
         print(f"ipopt_jax: cost {ij.cost:.10g}, {ij.iterations} iterations, {ij.status}, "
               f"build {ij.build_s:.1f} s, solve {ij.solve_s:.1f} s", flush=True)
     # ---- CasADi + IPOPT
@@ -189,6 +201,7 @@ def main(argv=None):
         ic = cb.solve(np.asarray(xa), init_np)
         rows["ipopt_casadi"] = _row(ic, ref, common(ic.efforts, ic.nodes),
                                     hessian=args.casadi_hessian, jit=args.casadi_jit)
+        partial()
         print(f"ipopt_casadi: cost {ic.cost:.10g}, {ic.iterations} iterations, {ic.status}, "
               f"solve {ic.solve_s:.1f} s", flush=True)
     # ---- the root-finder baseline (slow on the full problem)
@@ -217,8 +230,7 @@ def main(argv=None):
               f"{v['violation_ctjax']:10.1e}{v['iterations']:7d}{v['setup_s']:9.1f}{v['solve_s']:9.1f}"
               f"{v['s_per_iter']:8.2f}  {'converged' if v['converged'] else 'NOT converged'} "
               f"{v.get('status', '')}")
-    result = {"problem": dataclasses.asdict(problem), "single": rows,
-              "command": "benchmarks/trajopt.py " + " ".join(argv if argv is not None else sys.argv[1:])}
+    result = {"problem": dataclasses.asdict(problem), "single": rows, "command": command}
 
     # ---- batch
     if args.batch:
@@ -257,9 +269,7 @@ def main(argv=None):
                                ipopt_per_goal_s=float(np.mean(ip_times)),
                                ipopt_solved=int(sum(ip_ok)),
                                max_relative_cost=float(rel_b.max()))
-    if args.output:
-        args.output.mkdir(parents=True, exist_ok=True)
-        (args.output / "results.json").write_text(json.dumps(result, indent=2))
+    save(result)
     return result
 
 

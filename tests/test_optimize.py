@@ -1,6 +1,7 @@
 """Trajectory optimisation on the small version of the benchmark problem
 (``trajopt_small``): ctjax's solver feasible, at IPOPT's optimum, from two starts, batched
-as one at a time; unreachable goals and the command line's errors.  The derivatives it
+as one at a time; the two IPOPT baselines of ``benchmarks/trajopt.py`` at ctjax's optimum;
+unreachable goals and the command line's errors.  The derivatives it
 relies on are checked in ``test_optimize_derivatives.py``.
 
 The solver's compile (minutes) is shared by the tests through the ``jax_solution``
@@ -16,7 +17,7 @@ import json
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from trajopt_small import FEASIBLE, OPTS, OPTS_EXACT, SAME_OPTIMUM, SMALL
+from trajopt_small import BASELINE_SAME_COST, FEASIBLE, OPTS, OPTS_EXACT, SAME_OPTIMUM, SMALL
 
 from ctjax.optimize import (
     TrajOptError,
@@ -84,6 +85,62 @@ def test_same_optimum_as_ipopt(jax_solution, params, goal, init):
     # the efforts themselves agree too (a strictly convex cost has one minimiser nearby)
     peak = np.abs(ip.efforts).max()
     assert np.abs(np.asarray(jax_solution.efforts) - ip.efforts).max() <= 1e-2 * peak
+
+
+def _assert_baseline_at_ctjax_optimum(res, jax_solution):
+    """A baseline's answer: converged, feasible, at ctjax's cost within BASELINE_SAME_COST,
+    the same efforts."""
+    assert res.success, res.status
+    assert res.violation <= FEASIBLE and float(jax_solution.violation) <= FEASIBLE
+    ref = float(jax_solution.cost)
+    assert abs(res.cost - ref) <= BASELINE_SAME_COST * ref, (res.cost, ref)
+    peak = float(np.abs(np.asarray(jax_solution.efforts)).max())
+    assert np.abs(np.asarray(jax_solution.efforts) - res.efforts).max() <= 1e-4 * peak
+
+
+def test_ipopt_on_ctjax_derivatives_reaches_its_optimum(params, goal, jax_solution):
+    """IPOPT fed ctjax's own jitted continuity, Jacobian and Gauss–Newton Hessian
+    (``ctjax.ipopt_jax``), from the benchmark's inverse-dynamics start, ends at ctjax's
+    minimiser: the same NLP, another solver."""
+    from ctjax.ipopt_jax import JaxIpopt
+
+    res = JaxIpopt(params, SMALL, hessian="gauss-newton").solve(
+        np.asarray(goal), initial_guess(params, SMALL, goal))
+    _assert_baseline_at_ctjax_optimum(res, jax_solution)
+    assert res.history["kinematics_ok"]
+
+
+def test_casadi_nlp_has_ctjax_continuity(params, goal):
+    """``ctjax.ipopt_casadi``'s constraints (its own SX model: Kane's reduced dynamics,
+    Newton forward kinematics) equal ctjax's continuity residuals at a point off the
+    solution, and its loop-closure rows vanish at closed node configurations."""
+    from ctjax.ipopt_casadi import CasadiIpopt
+    from ctjax.optimize import continuity
+
+    eff, nodes, xpn = initial_guess(params, SMALL, goal)
+    eff = eff + 0.3 * np.random.default_rng(0).normal(size=eff.shape)
+    c, _, ok = continuity(params, SMALL, nodes[0], nodes[-1], eff, nodes[1:-1], xpn[:-1])
+    nlp = CasadiIpopt(params, SMALL)
+    w = np.concatenate([np.asarray(a).reshape(-1) for a in (eff, nodes[1:-1], xpn[1:-1])])
+    pv = np.concatenate([np.asarray(nodes[0]), np.asarray(nodes[-1]), np.asarray(xpn[0])])
+    cont, clo = (np.asarray(v) for v in nlp._g(w, pv))
+    assert bool(ok) and np.abs(np.asarray(c)).max() > 0.05   # far from feasible: a real check
+    # two independent models and root finders: agreement to round-off of O(1) residuals
+    np.testing.assert_allclose(cont.reshape(SMALL.n_intervals, 12), np.asarray(c), rtol=0, atol=1e-12)
+    assert np.abs(clo).max() <= 1e-12
+
+
+# about 60 IPOPT iterations at 2-3 s (CasADi's virtual machine evaluates the SX step's Jacobian)
+@pytest.mark.slow
+@pytest.mark.timeout(900)
+def test_casadi_ipopt_reaches_ctjax_optimum(params, goal, jax_solution):
+    """CasADi + IPOPT on its own transcription (``ctjax.ipopt_casadi``, Gauss–Newton Hessian)
+    from the benchmark's inverse-dynamics start ends at ctjax's minimiser."""
+    from ctjax.ipopt_casadi import CasadiIpopt
+
+    res = CasadiIpopt(params, SMALL, hessian="gauss-newton").solve(
+        np.asarray(goal), initial_guess(params, SMALL, goal))
+    _assert_baseline_at_ctjax_optimum(res, jax_solution)
 
 
 def test_inverse_dynamics_start_reaches_the_same_optimum(params, goal, jax_solution):

@@ -17,3 +17,6 @@ OPTS_EXACT = SolverOptions(max_iter=60, hessian="exact")
 
 SAME_OPTIMUM = 1e-3     # relative cost difference accepted as the same optimum (both feasible)
 FEASIBLE = 1e-6         # goal pose / final velocity / continuity tolerance of a feasible answer
+# |cost − ctjax's| / ctjax's accepted for a baseline on the same discretised NLP (IPOPT's tol
+# 1e-10 and ctjax's 1e-9 feasibility leave the costs within about 1e-12 of each other)
+BASELINE_SAME_COST = 1e-8
