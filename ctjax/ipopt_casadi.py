@@ -26,6 +26,7 @@ from __future__ import annotations
 import time
 
 import casadi as ca
+import jax.numpy as jnp
 import numpy as np
 
 from ctjax.casadi_step import SXModel
@@ -131,7 +132,6 @@ class CasadiIpopt:
         nu, nx, npv = self.sizes
         xa_goal = np.asarray(xa_goal, dtype=float)
         if init is None:
-            import jax.numpy as jnp
             init = initial_guess(p, prob, jnp.asarray(xa_goal))
         eff0, nodes0, xp0 = (np.asarray(v) for v in init)
         x_start = np.asarray(start_state(p, prob))
