@@ -4,8 +4,9 @@ The NLP is ctjax's multiple-shooting transcription itself (:mod:`ctjax.optimize.
 the decision vector ``z`` of node efforts and interior node states, the continuity residuals
 ``c(z)`` (12N,) as equality constraints, the limits as bounds on the interior node states, and
 the effort cost ``E = uᵀHu`` (:func:`ctjax.optimize.effort_hessian`, exact).  CasADi's
-``nlpsol("ipopt")`` runs IPOPT; every derivative it asks for comes from jitted JAX functions
-behind ``casadi.Callback``\\ s:
+``nlpsol("ipopt")`` runs IPOPT; every model evaluation and derivative it asks for comes from
+jitted JAX functions behind ``casadi.Callback``\\ s (the cost ``uᵀHu`` and its gradient ``2Hu``
+are NumPy products):
 
 * ``g``: the continuity residuals (one batched RK4 rollout of all segments, the fast path);
 * ``jac_g``: ``∂c/∂z`` from the forward-mode segment Jacobians, passed with its structural
