@@ -100,7 +100,7 @@ def main(argv: list[str] | None = None) -> dict:
     plot_efforts(d / "min_effort_efforts.png", t_nodes, U, "ctjax", others)
     t, _, q = segment_trajectory(params, problem, U, np.asarray(r.nodes))
     plot_motion(d / "min_effort_motion.png", t, q)
-    plot_convergence(d / "min_effort_convergence.png", hist)
+    plot_convergence(d / "min_effort_convergence.png", hist, None if args.quick else KNOWN_OPTIMUM)
     with atomic_path(d / "min_effort.json") as tmp:
         tmp.write_text(json.dumps(out, indent=2))
     print(json.dumps(out, indent=2))
