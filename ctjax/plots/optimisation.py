@@ -68,7 +68,7 @@ def plot_convergence(path, histories, optimum: float | None = None):
     with ``cost`` and ``violation`` lists; ``optimum``: a known optimal cost, drawn as a line."""
     fig, ax = plt.subplots(1, 2, figsize=(11, 4))
     if optimum is not None:
-        ax[0].axhline(optimum, color="0.4", ls="--", lw=1, label=f"known optimum {optimum:.10g}")
+        ax[0].axhline(optimum, color="0.4", ls="--", lw=1, label=f"known optimum {optimum:.11g}")
     for lab, h in histories.items():
         c = np.asarray(h["cost"], dtype=float)
         v = np.asarray(h["violation"], dtype=float)
