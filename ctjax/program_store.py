@@ -29,7 +29,6 @@ import inspect
 import json
 import os
 import struct
-import tempfile
 import time
 from collections.abc import Callable, Sequence
 from pathlib import Path
@@ -37,6 +36,8 @@ from typing import Any
 
 import jax
 import numpy as np
+
+from ctjax.io import OutputError, atomic_path
 
 __all__ = ["stored", "store_dir", "set_store_dir"]
 
@@ -126,16 +127,8 @@ def _arrays(leaves) -> list:
 # ------------------------------------------------------------------ files
 def _write(path: Path, header: dict, blob: bytes) -> None:
     head = json.dumps(header, sort_keys=True).encode()
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name, suffix=".part")
-    try:
-        with os.fdopen(fd, "wb") as f:
-            f.write(_MAGIC + struct.pack("<Q", len(head)) + head + blob)
-        os.replace(tmp, path)
-    except BaseException:
-        with contextlib.suppress(OSError):
-            os.unlink(tmp)
-        raise
+    with atomic_path(path) as tmp:  # whole or absent
+        tmp.write_bytes(_MAGIC + struct.pack("<Q", len(head)) + head + blob)
 
 
 def _read(path: Path) -> tuple[dict, bytes]:
@@ -152,7 +145,7 @@ class _Entry:
     """One exported program, compiled in this process on its first call."""
 
     def __init__(self, name: str, exported, out_spec):
-        self.exported, self.out_spec = exported, out_spec
+        self.out_spec = out_spec
         call = exported.call
 
         def program(*leaves):
@@ -277,7 +270,7 @@ class Stored:
             blob = exported.serialize()
         except Exception:  # export refuses it (or the call itself fails: the plain jit says why)
             return _JIT
-        with contextlib.suppress(OSError):  # a read-only cache: this process still uses it
+        with contextlib.suppress(OSError, OutputError):  # a read-only cache: this process still uses it
             _write(path, {"material": material, "out": box["spec"]}, bytes(blob))
         return _Entry(self._name, exported, box["spec"])
 
