@@ -64,18 +64,9 @@ def _tables(folder: Path, horizon: float) -> None:
     """X.csv (Eq. 42 on the 1 ms grid, positions and rates) and E.csv (virtual-work efforts)."""
     import numpy as np
 
-    import ctjax
-    from ctjax.io import write_table
-    from ctjax.trajectories import sample
+    from ctjax.sweep.motion import write_path_tables
 
-    t = np.linspace(0.0, horizon, int(round(horizon / 0.001)) + 1)
-    s = sample("eq42", t)
-    idr = ctjax.inverse_dynamics_path(ctjax.Params.paper(), s.xa, s.xad, s.xadd)
-    names = ctjax.ACTIVE_NAMES
-    write_table(folder / "X.csv", {"t": t} | {n: np.asarray(s.xa)[:, i] for i, n in enumerate(names)}
-                | {"d" + n: np.asarray(s.xad)[:, i] for i, n in enumerate(names)})
-    u = np.asarray(idr.efforts)
-    write_table(folder / "E.csv", {"t": t} | {n: u[:, i] for i, n in enumerate(("T1", "T2", "T3", "F1", "F2", "F3"))})
+    write_path_tables(folder, np.linspace(0.0, horizon, int(round(horizon / 0.001)) + 1))
 
 
 def _spec(folder: Path, name: str, n: int, chunk: int, horizon: float) -> Path:

@@ -55,20 +55,12 @@ zeta = 1
 def write_inputs(folder: Path, horizon: float, dt: float, masses: np.ndarray, per_mass: int,
                  chunk: int) -> Path:
     """E.csv, X.csv on a grid of dt/2 (RK4's stage times fall on rows) and the spec."""
-    from ctjax.io import write_table
-    from ctjax.trajectories import sample
+    from ctjax.sweep.motion import write_path_tables
 
     n_steps = int(round(horizon / dt))
-    t = np.linspace(0.0, n_steps * dt, 2 * n_steps + 1)
-    s = sample("eq42", t)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", ctjax.ParamsWarning)
-        idr = ctjax.inverse_dynamics_path(ctjax.Params.paper(), s.xa, s.xad, s.xadd)
-    names = ctjax.ACTIVE_NAMES
-    write_table(folder / "X.csv", {"t": t} | {n: np.asarray(s.xa)[:, i] for i, n in enumerate(names)}
-                | {"d" + n: np.asarray(s.xad)[:, i] for i, n in enumerate(names)})
-    u = np.asarray(idr.efforts)
-    write_table(folder / "E.csv", {"t": t} | {n: u[:, i] for i, n in enumerate(("T1", "T2", "T3", "F1", "F2", "F3"))})
+        write_path_tables(folder, np.linspace(0.0, n_steps * dt, 2 * n_steps + 1))
     spec = folder / "sweep_mass.toml"
     spec.write_text(SPEC.format(n=len(masses) * per_mass, dt=dt, horizon=horizon, chunk=chunk,
                                 save_every=max(1, n_steps // 200), masses=[round(float(m), 6) for m in masses]))

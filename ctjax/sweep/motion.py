@@ -17,8 +17,29 @@ import numpy as np
 
 import ctjax
 from ctjax.simulation import paper_pd_gains
+from ctjax.sweep.spec import DESIRED_COLUMNS, EFFORT_NAMES
 
-__all__ = ["hermite_path", "pd_gains", "MotionModel"]
+__all__ = ["hermite_path", "pd_gains", "MotionModel", "write_path_tables"]
+
+
+def write_path_tables(folder, t, path: str = "eq42", params=None) -> None:
+    """A sweep's ``[motion]`` inputs for tracking one of the paper's paths, in ``folder``:
+    ``X.csv``, the path ``path`` (:func:`ctjax.trajectories.sample`) at the times ``t`` (s),
+    positions and rates as ``ctjax paper-path`` writes them, and ``E.csv``, its virtual-work
+    feed-forward (Eq. 40) for ``params`` (default the paper's robot) as ``t, T1..F3``."""
+    from pathlib import Path
+
+    from ctjax.io import write_table
+    from ctjax.trajectories import sample
+
+    folder = Path(folder)
+    t = np.asarray(t, dtype=np.float64)
+    s = sample(path, t)
+    u = np.asarray(ctjax.inverse_dynamics_path(ctjax.Params.paper() if params is None else params,
+                                               s.xa, s.xad, s.xadd).efforts)
+    x = np.concatenate([np.asarray(s.xa), np.asarray(s.xad)], axis=1)
+    write_table(folder / "X.csv", {"t": t} | {n: x[:, i] for i, n in enumerate(DESIRED_COLUMNS[1:])})
+    write_table(folder / "E.csv", {"t": t} | {n: u[:, i] for i, n in enumerate(EFFORT_NAMES)})
 
 
 def hermite_path(t_tab: np.ndarray, xa: np.ndarray, xad: np.ndarray):
