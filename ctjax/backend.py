@@ -26,7 +26,7 @@ import jax.numpy as jnp
 from ctjax import fast
 from ctjax._api import public
 from ctjax.geometry import constraint_residual
-from ctjax.integrators import linear_inputs, rk4
+from ctjax.integrators import linear_inputs, rk4, rk4_steps
 from ctjax.inverse_dynamics import inverse_dynamics as _reference_inverse_dynamics
 from ctjax.kinematics import forward_kinematics as _reference_forward_kinematics
 from ctjax.kinematics import singularity_measure as _reference_singularity_measure
@@ -54,6 +54,10 @@ class Backend(NamedTuple):
       efforts linear from ``u0`` to ``u1`` over the step (:func:`rk4_step`);
       ``rk4_step_batch`` the same over rows ``x`` (B, 12), ``xp_guess`` (B, 18),
       ``u0, u1`` (B, 6);
+    * ``rk4_interval_batch(params, x (B, 12), xp_guess (B, 18), u0, u1 (B, 6), dt, steps)``:
+      ``steps`` RK4 steps of every row, efforts linear from ``u0`` to ``u1`` over all of them,
+      with one projection per step fewer (:func:`ctjax.integrators.rk4_steps`); returns
+      ``(x_end, xp_end, converged (B,))``;
     * ``rk4_rows(params, X (B, 12), XP (B, 18), t, dt, efforts_row, data, data_axes, deps)``:
       one RK4 step of every row from time ``t`` (s) under a control law, the efforts at
       stage time ``t_`` and state ``x_`` (12,) being ``efforts_row(t_, x_, d)`` with ``d``
@@ -76,6 +80,7 @@ class Backend(NamedTuple):
     state_derivative: Callable
     rk4_step: Callable
     rk4_step_batch: Callable
+    rk4_interval_batch: Callable
     rk4_rows: Callable
     forward_dynamics: Callable
     inverse_dynamics: Callable
@@ -157,6 +162,17 @@ def rk4_step(params: Params, x: jax.Array, xp_guess: jax.Array, u0: jax.Array, u
     return _rk4_step(params, x, xp_guess, u0, u1, dt)
 
 
+def _rk4_interval(params: Params, x, xp_guess, u0, u1, dt, steps):
+    return rk4_steps(_derivative(params, _state_derivative),
+                     lambda j, c, _x: u0 + ((j + c) / steps) * (u1 - u0), x, xp_guess, dt, steps,
+                     deps=(params, u0, u1, dt))
+
+
+def _rk4_interval_batch(params: Params, x, xp_guess, u0, u1, dt, steps):
+    one = lambda x_, xp_, a, b: _rk4_interval(params, x_, xp_, a, b, dt, steps)
+    return jax.vmap(one)(x, xp_guess, u0, u1)
+
+
 def _rk4_rows_vmapped(params, X, XP, t, dt, efforts_row, data, data_axes, deps):
     """``rk4_rows`` of the reference: ``vmap`` of the unbatched step."""
     def one(x, xp, d):
@@ -190,6 +206,7 @@ _TABLE = {
         state_derivative=fast.state_derivative,
         rk4_step=fast.rk4_step,
         rk4_step_batch=fast.rk4_step_batch,
+        rk4_interval_batch=fast.rk4_interval_batch,
         rk4_rows=_rk4_rows_fast,
         forward_dynamics=fast.forward_dynamics,
         inverse_dynamics=fast.inverse_dynamics,
@@ -206,6 +223,7 @@ _TABLE = {
         state_derivative=_state_derivative,
         rk4_step=_rk4_step,
         rk4_step_batch=jax.vmap(_rk4_step, in_axes=(None, 0, 0, 0, 0, None)),
+        rk4_interval_batch=_rk4_interval_batch,
         rk4_rows=_rk4_rows_vmapped,
         forward_dynamics=forward_dynamics_virtual_work,
         inverse_dynamics=_reference_inverse_dynamics,

@@ -116,3 +116,39 @@ def rk4(derivative, project, inputs, x, xp_guess, h, deps=()):
 def linear_inputs(u0, u1):
     """``inputs`` for efforts linear over the step from ``u0`` to ``u1``."""
     return lambda c, _x: u0 + c * (u1 - u0)
+
+
+def rk4_steps(derivative, inputs, x, xp_guess, h, m, deps=()):
+    """``m`` classical RK4 steps of length ``h`` (s) in one loop of ``4m + 1`` slope
+    evaluations, ending with the loop closure at the last state.
+
+    The first stage of each step evaluates the slope at the previous step's end, so its
+    kinematics solve is that step's projection: one solve per step fewer than ``m`` calls
+    of :func:`rk4`, and one copy of the dynamics in the program instead of two (the stages
+    and the projection).  The last evaluation is the closure at the end state (its slope
+    is not used).  The states are those of :func:`rk4` repeated, to round-off (each solve
+    converges to the same root from another warm start).
+
+    ``inputs(j, c, x) -> u``: the efforts at fraction ``c`` of step ``j`` (``0 ≤ j ≤ m``)
+    at stage state ``x``; ``deps`` as in :func:`explicit_rk_stages`.
+    Returns ``(x_end, xp_end, converged)``.
+    """
+    x = jnp.asarray(x, jnp.float64)
+    A = jnp.asarray(RK4_A, x.dtype)
+    B = jnp.asarray(RK4_B, x.dtype)
+    C = jnp.asarray(RK4_C, x.dtype)
+
+    def body(i, carry):
+        xs, K, xp, ok = carry
+        j, s = i // 4, i % 4
+        xi = xs + h * jnp.tensordot(A[s], K, axes=1)
+        ki, xpi, oki = derivative(xi, inputs(j, C[s], xi), xp)
+        K = K.at[s].set(ki)
+        xs = jnp.where(s == 3, xs + h * jnp.tensordot(B, K, axes=1), xs)
+        return xs, K, xpi, ok & oki
+
+    K0 = jnp.zeros_like(x, shape=(4, *x.shape))
+    ok0 = jnp.ones_like(x[0], dtype=bool)
+    K0, xp_guess = carry_init((K0, xp_guess), (x, xp_guess, deps))
+    x_end, _, xp_end, ok = jax.lax.fori_loop(0, 4 * m + 1, body, (x, K0, xp_guess, ok0))
+    return x_end, xp_end, ok

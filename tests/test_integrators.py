@@ -10,7 +10,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax.custom_derivatives import SymbolicZero
 
-from ctjax.integrators import carry_init, linear_inputs, rk4
+from ctjax.integrators import carry_init, linear_inputs, rk4, rk4_steps
 
 
 def test_carry_init_is_the_identity_with_exact_derivatives():
@@ -72,3 +72,37 @@ def test_step_values_and_gradients_unchanged_by_deps():
     for f in (lambda s: s(u, u, x0), lambda s: jax.jacrev(lambda u_: s(u_, u_, x0))(u),
               lambda s: jax.jacfwd(lambda u_: s(u_, u_, x0))(u)):
         np.testing.assert_array_equal(f(with_deps), f(without))
+
+
+def test_steps_loop_equals_repeated_steps():
+    """``rk4_steps`` (m steps as one loop of 4m + 1 slopes) against m calls of ``rk4`` on
+    ẋ = A x + u(t), u linear over the interval: the same arithmetic, so the same states to
+    round-off; its forward- and reverse-mode derivatives agree with the repeated steps' too.
+    The projection here is the identity, so this checks the stage bookkeeping (which stage,
+    which efforts, when the state advances)."""
+    A = jnp.array([[0.0, 1.0], [-4.0, -0.3]])
+    u0, u1 = jnp.array([0.3, -0.2]), jnp.array([-0.1, 0.5])
+    m, h = 7, 0.05
+
+    def derivative(x, u, xp):
+        return A @ x + u, xp + 1.0, jnp.array(True)  # xp counts the slope evaluations
+
+    def repeated(x, a, b):
+        for j in range(m):
+            ua, ub = a + (j / m) * (b - a), a + ((j + 1) / m) * (b - a)
+            x, _, _ = rk4(derivative, lambda xa, xp: (xp, jnp.array(True)), linear_inputs(ua, ub),
+                          x, jnp.array(0.0), h)
+        return x
+
+    def looped(x, a, b):
+        xe, n, ok = rk4_steps(derivative, lambda j, c, _x: a + ((j + c) / m) * (b - a), x,
+                              jnp.array(0.0), h, m, deps=(a, b))
+        return xe, n, ok
+
+    x0 = jnp.array([1.0, -0.5])
+    xe, n, ok = looped(x0, u0, u1)
+    assert bool(ok) and float(n) == 4 * m + 1
+    np.testing.assert_allclose(xe, repeated(x0, u0, u1), rtol=0, atol=1e-14)
+    for jac in (jax.jacfwd, jax.jacrev):
+        np.testing.assert_allclose(jac(lambda a: looped(x0, a, u1)[0])(u0),
+                                   jac(lambda a: repeated(x0, a, u1))(u0), rtol=0, atol=1e-14)

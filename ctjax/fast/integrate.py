@@ -14,7 +14,7 @@ from ctjax._api import public
 from ctjax.fast._algebra import _col, _f64, _in_chunks, _rows_to_cols
 from ctjax.fast.dynamics import _forward_dynamics_rates
 from ctjax.fast.kinematics import _forward_kinematics
-from ctjax.integrators import linear_inputs, rk4
+from ctjax.integrators import linear_inputs, rk4, rk4_steps
 from ctjax.params import Params
 
 
@@ -80,6 +80,21 @@ def _rk4_step(params: Params, x, xp_guess, u0, u1, dt):
     return _rk4_cols(params, x, xp_guess, linear_inputs(u0, u1), dt, (u0, u1))
 
 
+def _interval_inputs(u0, u1, m):
+    """``inputs(j, c, xs)`` of :func:`ctjax.integrators.rk4_steps` for efforts linear from
+    ``u0`` to ``u1`` over ``m`` steps."""
+    return lambda j, c, _x: u0 + ((j + c) / m) * (u1 - u0)
+
+
+def _rk4_interval(params: Params, x, xp_guess, u0, u1, dt, m):
+    """``m`` RK4 steps on columns (:func:`ctjax.integrators.rk4_steps`), efforts linear from
+    ``u0`` to ``u1`` (6, B) over them; returns ``(x_end (12, B), xp_end (18, B), ok (B,))``."""
+    x_end, w, ok = rk4_steps(lambda xs, u, w: _state_derivative(params, xs, u, w),
+                             _interval_inputs(u0, u1, m), x, _warm(xp_guess, x[:6]), dt, m,
+                             deps=(params, u0, u1))
+    return x_end, jnp.concatenate([w.lo, w.up]), ok
+
+
 @public(shapes={"x": (12,), "efforts": (6,), "xp_guess": (18,)})
 def state_derivative(params: Params, x: jax.Array, efforts: jax.Array, xp_guess: jax.Array):
     """``ẋ = [Ẋa, Ẍa]`` (12,) (Eq. 36); same as :func:`ctjax.simulation.state_derivative`.
@@ -113,6 +128,22 @@ def rk4_step_batch(params: Params, x: jax.Array, xp_guess: jax.Array, u0: jax.Ar
     Returns ``(x_next (B, 12), xp_next (B, 18), converged (B,))``.
     """
     xn, xp, ok = _in_chunks(lambda *a: _rk4_step(params, *a, dt),
+                            *_rows_to_cols(x, xp_guess, u0, u1))
+    return xn.T, xp.T, ok
+
+
+@public(shapes={"x": (None, 12), "xp_guess": (None, 18), "u0": (None, 6), "u1": (None, 6), "dt": ()},
+        static_argnames=("steps",))
+def rk4_interval_batch(params: Params, x: jax.Array, xp_guess: jax.Array, u0: jax.Array,
+                       u1: jax.Array, dt: float | jax.Array, steps: int):
+    """``steps`` RK4 steps of every row, the efforts linear from ``u0`` to ``u1`` (B, 6) over
+    all of them (one control interval): ``x`` (B, 12), ``xp_guess`` (B, 18).
+
+    The states of ``steps`` calls of :func:`rk4_step_batch` to round-off, with one loop-closure
+    solve per step fewer (:func:`ctjax.integrators.rk4_steps`).  Returns ``(x_end (B, 12),
+    xp_end (B, 18), converged (B,))``.
+    """
+    xn, xp, ok = _in_chunks(lambda *a: _rk4_interval(params, *a, dt, steps),
                             *_rows_to_cols(x, xp_guess, u0, u1))
     return xn.T, xp.T, ok
 

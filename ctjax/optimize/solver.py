@@ -53,11 +53,9 @@ from ctjax.optimize.problem import (
     start_state,
 )
 from ctjax.optimize.transcription import (
-    continuity,
     index,
     limits_matrix,
     linearize,
-    next_warm_starts,
     node_states,
     unpack,
 )
@@ -236,11 +234,10 @@ def _newton_hessian(params, problem, opts: SolverOptions, su: _Setup, s: _State,
     return W + jnp.maximum(0.0, 1e-6 * su.h_scale - lmin) * (Z @ Z.T)
 
 
-def _at_accepted(params, problem, opts: SolverOptions, su: _Setup, s: _State, z_try, c_t,
+def _at_accepted(params, problem, opts: SolverOptions, su: _Setup, s: _State, z_try, c_t, C, Jac,
                  grad, hess, g, viol_t):
-    """Linearise at the accepted trial point, solve the KKT system for the next step."""
-    _, C, _, _, Jac = linearize(params, problem, su.x_start, su.x_goal, z_try, s.xp,
-                                opts.dynamics)
+    """At the accepted trial point (continuity ``c_t``, its Jacobian ``C`` and the segment
+    Jacobians ``Jac``), solve the KKT system for the next step."""
     act = _working_set(g, s.mu)
     if opts.hessian == "exact":
         # Newton once the violation is small; Gauss–Newton (the cost's Hessian) before
@@ -287,13 +284,12 @@ def _trial(params, problem, opts: SolverOptions, su: _Setup, s: _State) -> _Stat
     step (under ``vmap`` both branches run)."""
     first = s.k == 0
     z_try = s.z + s.alpha * s.dz
-    # the trial's residuals alone (one rollout); its Jacobian (24 tangents through the
-    # rollout, the iteration's main cost) only once the trial is accepted
-    U_t, Xi_t = unpack(problem, z_try)
-    c_t, xpe_t, ok_t = continuity(params, problem, su.x_start, su.x_goal, U_t, Xi_t, s.xp,
-                                  opts.dynamics)
-    c_t = c_t.reshape(-1)
-    xp_t = next_warm_starts(s.xp, xpe_t)
+    # the trial's residuals and their Jacobian in one forward-mode pass (24 tangents through
+    # the rollout, the primal computed once): a rejected trial pays for a Jacobian it does
+    # not use, but the program holds one copy of the rollout instead of two (half the
+    # compile), and under vmap both branches of the cond below would run anyway
+    c_t, C_t, ok_t, xp_t, Jac_t = linearize(params, problem, su.x_start, su.x_goal, z_try, s.xp,
+                                            opts.dynamics)
     theta_s = _theta(s.c, s.g)  # at the accepted point
     f_t, grad_t, hess_t, g_t = _cost_terms(su, z_try)
     th_t = _theta(c_t, g_t)
@@ -304,7 +300,8 @@ def _trial(params, problem, opts: SolverOptions, su: _Setup, s: _State) -> _Stat
     step = jnp.where(first, 0.0, jnp.max(jnp.abs(z_try - s.z))) * accept
 
     def accepted():
-        return _at_accepted(params, problem, opts, su, s, z_try, c_t, grad_t, hess_t, g_t, viol_t)
+        return _at_accepted(params, problem, opts, su, s, z_try, c_t, C_t, Jac_t, grad_t, hess_t, g_t,
+                            viol_t)
 
     C, mu, dz, lam, gdz, viol, stat, small, W, damp, g, act = jax.lax.cond(
         accept, accepted, lambda: _at_rejected(opts, su, s))

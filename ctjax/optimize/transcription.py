@@ -61,36 +61,22 @@ def segment_rollout(params: Params, problem: TrajOptProblem, x0, xp0, u0, u1, dy
     """Φ: integrate one control interval from ``x0`` (12,) with efforts linear from ``u0``
     to ``u1`` (6,): ``steps_per_interval`` RK4 steps of the backend ``dynamics``.  ``xp0``
     (18,) warm-starts forward kinematics (it does not change the result).  Returns
-    ``(x_end (12,), xp_end (18,), ok ())``."""
-    step_fn = backend(dynamics).rk4_step
-    m = problem.steps_per_interval
-    dt = problem.dt
-
-    def step(carry, j):
-        x, xp, ok = carry
-        x, xp, ok1 = step_fn(params, x, xp, *substep_efforts(u0, u1, j, m), dt)
-        return (x, xp, ok & ok1), None
-
-    (x, xp, ok), _ = jax.lax.scan(step, (x0, xp0, jnp.array(True)), jnp.arange(m))
-    return x, xp, ok
+    ``(x_end (12,), xp_end (18,), ok ())``; one row of :func:`segments`."""
+    xe, xpe, ok = segments(params, problem, x0[None], xp0[None], u0[None], u1[None], dynamics)
+    return xe[0], xpe[0], ok[0]
 
 
 def segments(params, problem, X0, XP0, Ua, Ub, dynamics):
     """Φ for all segments at once: ``X0`` (N, 12), ``XP0`` (N, 18), ``Ua, Ub`` (N, 6) the
     efforts at each segment's ends.  Returns ``(x_end (N, 12), xp_end (N, 18), ok (N,))``.
 
-    One ``scan`` over the RK4 steps of the backend's ``rk4_step_batch``, the segments as
-    its batch (the fast path's batch-last layout; ``vmap`` of the step for the reference).
+    The backend's ``rk4_interval_batch``, the segments as its batch: the RK4 steps of an
+    interval as one loop of slope evaluations whose first stage is the previous step's
+    loop-closure projection (:func:`ctjax.integrators.rk4_steps`), so the program holds one
+    copy of the dynamics.
     """
-    step_batch = backend(dynamics).rk4_step_batch
-    m, dt = problem.steps_per_interval, problem.dt
-
-    def step(carry, j):
-        x, xp, ok = carry
-        x, xp, ok1 = step_batch(params, x, xp, *substep_efforts(Ua, Ub, j, m), dt)
-        return (x, xp, ok & ok1), None
-
-    return jax.lax.scan(step, (X0, XP0, jnp.ones(X0.shape[0], bool)), jnp.arange(m))[0]
+    return backend(dynamics).rk4_interval_batch(params, X0, XP0, Ua, Ub, problem.dt,
+                                                problem.steps_per_interval)
 
 
 def segments_jacobian(params, problem, X0, XP0, Ua, Ub, dynamics):
