@@ -20,6 +20,7 @@ import numpy as np
 
 from ctjax.backend import backend
 from ctjax.params import Params
+from ctjax.program_store import stored
 from ctjax.simulation import SimulationResult, initial_state, pd_feedback, simulate, status_name
 
 __all__ = ["PaperCheck", "paper_forward_check", "paper_pd_gains", "growth_rate_fit",
@@ -83,7 +84,8 @@ def _state_jacobians(dynamics: str):
     def jac(params, x_, xp_, u_):
         return jax.jacfwd(lambda z: derivative(params, z, u_, xp_)[0])(x_)
 
-    return jax.jit(jax.vmap(jac, in_axes=(None, 0, 0, 0)))
+    # kept on disk once traced (tracing the Jacobian of the whole model costs seconds)
+    return stored(jax.vmap(jac, in_axes=(None, 0, 0, 0)), name="state_jacobians", key=dynamics)
 
 
 def paper_pd_gains(params: Params, omega: float = 30.0, zeta: float = 1.0,
