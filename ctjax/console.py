@@ -158,7 +158,7 @@ class _Watch(logging.Handler):
                 f"({self.counts['cache_hits']} hits)")
 
 
-_LOGGERS = ("jax._src.interpreters.pxla", "jax._src.dispatch")
+_LOGGERS = ("jax._src.interpreters.pxla", "jax._src.dispatch", "jax._src.compiler")
 
 
 @contextlib.contextmanager

@@ -95,3 +95,27 @@ def test_a_corrupt_cache_entry_is_recompiled_not_trusted(tmp_path):
     assert second == first  # same folder, bit-identical answer, converged
     third = _python(CACHED_PROGRAM, CTJAX_CACHE_DIR=str(cache), PYTHONWARNINGS="ignore")
     assert third == first
+
+
+NOTICED_PROGRAM = textwrap.dedent("""
+    import ctjax
+    ctjax.configure()
+    import jax, jax.numpy as jnp
+    from ctjax.console import compile_notices
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0)  # cache even this one
+    with compile_notices("prog"):
+        print(float(jax.jit(lambda x: jnp.sin(x) * 2.0)(1.0)))
+""")
+
+
+def test_a_command_that_loads_from_the_cache_prints_no_log_lines(tmp_path):
+    """Inside ``compile_notices`` (every command), JAX's compile log is for the notices alone: a
+    second run, whose program comes from the cache, leaves stderr empty (JAX logs each cache hit
+    at WARNING level while ``jax_log_compiles`` is on)."""
+    env = _clean_env(CTJAX_CACHE_DIR=str(tmp_path / "cache"), PYTHONWARNINGS="ignore")
+    runs = [subprocess.run([sys.executable, "-c", NOTICED_PROGRAM], env=env, capture_output=True, text=True,
+                           timeout=LIMIT_S) for _ in range(2)]
+    assert all(r.returncode == 0 for r in runs), runs[-1].stderr[-3000:]
+    assert runs[0].stdout == runs[1].stdout
+    assert any(p.is_file() for p in (tmp_path / "cache").rglob("*")), "nothing was cached"
+    assert runs[1].stderr == "", runs[1].stderr
