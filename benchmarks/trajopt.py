@@ -259,16 +259,17 @@ def main(argv=None):
               f"{b_solve:.2f} s = {b_solve / len(goals):.3f} s/goal, converged "
               f"{int(np.asarray(rb.converged).sum())}/{len(goals)}, max violation "
               f"{float(np.asarray(rb.violation).max()):.1e}")
-        print(f"ipopt_jax one at a time ({k_ip} solves): {np.sum(ip_times):.2f} s = "
-              f"{np.mean(ip_times):.3f} s/goal, solved {sum(ip_ok)}/{k_ip}; max relative "
-              f"cost difference {rel_b.max():.2e}")
+        if k_ip:
+            print(f"ipopt_jax one at a time ({k_ip} solves): {np.sum(ip_times):.2f} s = "
+                  f"{np.mean(ip_times):.3f} s/goal, solved {sum(ip_ok)}/{k_ip}; max relative "
+                  f"cost difference {rel_b.max():.2e}")
         result["batch"] = dict(goals=len(goals), jax_compile_s=b_compile, jax_solve_s=b_solve,
                                jax_per_goal_s=b_solve / len(goals),
                                jax_converged=int(np.asarray(rb.converged).sum()),
                                ipopt="ipopt_jax", ipopt_solves=k_ip,
-                               ipopt_per_goal_s=float(np.mean(ip_times)),
+                               ipopt_per_goal_s=float(np.mean(ip_times)) if k_ip else None,
                                ipopt_solved=int(sum(ip_ok)),
-                               max_relative_cost=float(rel_b.max()))
+                               max_relative_cost=float(rel_b.max()) if k_ip else None)
     save(result)
     return result
 
