@@ -27,6 +27,7 @@ from ctjax.geometry import (
     ACTIVE_NAMES,
     BODY_NAMES,
     COORD_NAMES,
+    EFFORT_NAMES,
     PASSIVE_NAMES,
     body_inertias,
     body_masses,
@@ -122,7 +123,7 @@ from ctjax.paper import PaperCheck, paper_forward_check
 from ctjax import bridges
 
 __all__ = [
-    "ACTIVE_NAMES", "BODY_NAMES", "COORD_NAMES", "PASSIVE_NAMES", "METHODS", "PATHS",
+    "ACTIVE_NAMES", "BODY_NAMES", "COORD_NAMES", "EFFORT_NAMES", "PASSIVE_NAMES", "METHODS", "PATHS",
     "Params", "ParamsError", "ParamsWarning", "PrecisionError", "KinematicsError",
     "KinematicsSolution", "InverseDynamicsResult", "ReducedModel",
     "stack_params", "ensure_x64", "configure", "__version__",

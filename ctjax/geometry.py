@@ -24,6 +24,7 @@ from ctjax.robot import (
     ACTIVE_NAMES,
     BODY_NAMES,
     COORD_NAMES,
+    EFFORT_NAMES,
     IDX_LOWER,
     IDX_UPPER,
     LEG_ANGLES,
@@ -34,7 +35,7 @@ from ctjax.robot import (
 )
 
 __all__ = [
-    "COORD_NAMES", "PASSIVE_NAMES", "ACTIVE_NAMES", "BODY_NAMES", "LEG_ANGLES",
+    "COORD_NAMES", "PASSIVE_NAMES", "ACTIVE_NAMES", "EFFORT_NAMES", "BODY_NAMES", "LEG_ANGLES",
     "N_Q", "N_PASSIVE", "N_ACTIVE", "IDX_LOWER", "IDX_UPPER",
     "rot_x", "rot_y", "rot_z", "euler_to_matrix", "homogeneous", "dh",
     "split_q", "join_q", "BodyPoses", "body_poses", "body_masses", "body_inertias",

@@ -30,7 +30,7 @@ from typing import Any, NamedTuple
 import numpy as np
 
 __all__ = [
-    "COORD_NAMES", "PASSIVE_NAMES", "ACTIVE_NAMES", "N_Q", "N_PASSIVE", "N_ACTIVE",
+    "COORD_NAMES", "PASSIVE_NAMES", "ACTIVE_NAMES", "EFFORT_NAMES", "N_Q", "N_PASSIVE", "N_ACTIVE",
     "POSE_Q", "POSE_P", "AU", "AD", "BETA", "B", "IDX_LOWER", "IDX_UPPER", "IDX_IK",
     "LEG_ANGLES", "N_LEGS", "HINGE_THETA", "Vec", "vector", "is_zero",
     "Frame", "FRAMES", "Body", "BODIES", "BODY_NAMES", "body_index",
@@ -46,6 +46,8 @@ COORD_NAMES: tuple[str, ...] = (
 )
 PASSIVE_NAMES = COORD_NAMES[:18]
 ACTIVE_NAMES = COORD_NAMES[18:]
+# The actuator efforts, in the order of ACTIVE_NAMES: torques at beta_i (N m), forces along b_i (N).
+EFFORT_NAMES: tuple[str, ...] = ("T1", "T2", "T3", "F1", "F2", "F3")
 N_Q, N_PASSIVE, N_ACTIVE = 24, 18, 6
 
 # Slices of q: the two poses [x, y, z, psi, theta, phi], the link angles, the actuators.

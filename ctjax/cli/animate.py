@@ -42,12 +42,12 @@ from ctjax.geometry import ACTIVE_NAMES, COORD_NAMES, constraint_residual
 from ctjax.inverse_dynamics import follow_path
 from ctjax.io import InputError, check_output, read_header, read_table
 from ctjax.program_store import stored
+from ctjax.robot import EFFORT_NAMES
 from ctjax.workspace import WORKSPACE_COND, singularity_warning
 
 COMMAND = "animate"
 HELP = "animate a motion CSV (robot, time stamp, efforts, cond(J_p)) as GIF or MP4"
 
-EFFORT_NAMES = ("T1", "T2", "T3", "F1", "F2", "F3")
 CLOSURE_TOL = 1e-6  # m: stored coordinates (17 digits) close the loop far better than this
 
 

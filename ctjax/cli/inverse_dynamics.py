@@ -35,6 +35,7 @@ from ctjax.inverse_dynamics import METHODS, follow_path, inverse_dynamics
 from ctjax.io import InputError, check_output, iter_table, open_table
 from ctjax.kinematics import ACCEPT_TOL
 from ctjax.program_store import stored
+from ctjax.robot import EFFORT_NAMES
 from ctjax.workspace import WORKSPACE_COND, SingularityWarning, condition_numbers
 
 COMMAND = "inverse-dynamics"
@@ -43,7 +44,6 @@ HELP = "efforts T1..3, F1..3 and reactions along a motion (CSV in, CSV out)"
 RATE_NAMES = tuple("d" + n for n in ACTIVE_NAMES)
 ACCEL_NAMES = tuple("dd" + n for n in ACTIVE_NAMES)
 INPUT_COLUMNS = ("t", *ACTIVE_NAMES, *RATE_NAMES, *ACCEL_NAMES)
-EFFORT_NAMES = ("T1", "T2", "T3", "F1", "F2", "F3")
 LAMBDA_NAMES = tuple(f"lam{k}" for k in range(1, 19))
 OUTPUT_COLUMNS = ("t", *EFFORT_NAMES, *PASSIVE_NAMES, *LAMBDA_NAMES, *ACTIVE_NAMES)
 BLOCK_ROWS = 1024  # rows per compiled block (memory ~ 200 kB per row of a block)

@@ -57,12 +57,12 @@ from ctjax.optimize import (
     segment_trajectory,
     verify,
 )
+from ctjax.robot import EFFORT_NAMES
 from ctjax.workspace import singularity_warning
 
 COMMAND = "optimize"
 HELP = "minimum-effort efforts to reach a goal pose of Q at rest (ctjax solver or IPOPT)"
 
-EFFORT_NAMES = ("T1", "T2", "T3", "F1", "F2", "F3")
 OUTPUT_FILES = ("efforts.csv", "nodes.csv", "motion.csv", "history.csv", "efforts.png",
                 "motion.png", "convergence.png", "summary.json")
 

@@ -41,6 +41,7 @@ from ctjax.backend import BACKENDS as DYNAMICS
 from ctjax.cli._common import add_alias, add_params_option, check_steps, load_params, positive_float
 from ctjax.geometry import ACTIVE_NAMES, PASSIVE_NAMES
 from ctjax.io import InputError, check_output, read_json, read_table, write_table
+from ctjax.robot import EFFORT_NAMES
 from ctjax.trajectories import PATHS
 from ctjax.workspace import singularity_warning
 
@@ -48,7 +49,6 @@ COMMAND = "simulate"
 HELP = ("forward-dynamics simulation from tabulated efforts (CSV in, CSV out), or the "
         "Fig. 9-12 pipeline")
 
-EFFORT_NAMES = ("T1", "T2", "T3", "F1", "F2", "F3")
 RATE_NAMES = tuple("d" + n for n in ACTIVE_NAMES)
 STATE_NAMES = (*ACTIVE_NAMES, *RATE_NAMES)
 DEFAULT_B = 0.35  # m: home pose of docs/conventions.md
@@ -110,7 +110,7 @@ def run(args: argparse.Namespace) -> int:
 
     from ctjax.kinematics import KinematicsError
     from ctjax.simulation import STATUS_NAMES, STATUS_OK, simulate
-    from ctjax.simulation.inputs import _fk_jit
+    from ctjax.simulation.inputs import close_loops
 
     params = load_params(args.params)
     x0 = read_initial(args.initial) if args.initial is not None else np.concatenate(
@@ -122,7 +122,7 @@ def run(args: argparse.Namespace) -> int:
     u = np.column_stack([table[n] for n in EFFORT_NAMES])
     duration = float(t[-1] - t[0])
     n_steps = check_steps(f"the simulation of {args.efforts}", duration, dt, bytes_per_step=BYTES_PER_STEP)
-    sol = _fk_jit(args.dynamics)(params, np.asarray(x0[:6], dtype=np.float64), None)
+    sol = close_loops(params, x0[:6], None, args.dynamics)
     if not bool(sol.converged):
         where = args.initial if args.initial is not None else "the default initial state"
         raise KinematicsError(

@@ -20,10 +20,10 @@ from ctjax.console import progress as progress_bar
 from ctjax.io import atomic_path
 from ctjax.params import Params
 from ctjax.plots.robot import RobotArtists, robot_geometry, set_equal_limits
+from ctjax.robot import EFFORT_NAMES
 
 __all__ = ["frame_indices", "animate_motion", "writer_for", "print_progress"]
 
-EFFORT_NAMES = ("T1", "T2", "T3", "F1", "F2", "F3")
 
 
 def frame_indices(t: np.ndarray, fps: float) -> np.ndarray:

@@ -18,7 +18,7 @@ from ctjax.backend import backend
 from ctjax.params import Params
 from ctjax.program_store import stored
 
-__all__ = ["Feedback", "interpolate_efforts", "pd_feedback", "initial_state", "default_x0"]
+__all__ = ["Feedback", "interpolate_efforts", "pd_feedback", "initial_state", "default_x0", "close_loops"]
 
 Feedback = Callable[..., jax.Array]
 
@@ -89,8 +89,14 @@ def initial_state(
     if x0 is None:
         x0 = default_x0()
     x0 = jnp.asarray(x0, dtype=jnp.float64)
-    sol = _fk_jit(dynamics)(params, x0[:6], xp_guess)
-    return x0, sol.xp
+    return x0, close_loops(params, x0[:6], xp_guess, dynamics).xp
+
+
+def close_loops(params: Params, xa, guess=None, dynamics: str = "fast"):
+    """Forward kinematics at actuators ``xa`` (6,) (rad, m) from ``guess`` (18,) (None: the home
+    pose): the :class:`~ctjax.KinematicsSolution` of the backend ``dynamics``, compiled once per
+    process and kept in the program store.  Check ``converged`` (it does not raise)."""
+    return _fk_jit(dynamics)(params, jnp.asarray(xa, jnp.float64), guess)
 
 
 # Jitted once (eager forward kinematics would retrace its Newton loops on every call), the traced

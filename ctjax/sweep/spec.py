@@ -36,11 +36,11 @@ import numpy as np
 
 from ctjax import ACTIVE_NAMES, Params, ParamsError, ParamsWarning
 from ctjax.io import InputError, read_table
+from ctjax.robot import EFFORT_NAMES
 
 __all__ = ["SpecError", "Distribution", "SweepSpec", "load_spec", "EFFORT_NAMES", "STATE_NAMES",
            "DESIRED_COLUMNS", "DISTRIBUTIONS"]
 
-EFFORT_NAMES = ("T1", "T2", "T3", "F1", "F2", "F3")
 RATE_NAMES = tuple("d" + n for n in ACTIVE_NAMES)
 STATE_NAMES = (*ACTIVE_NAMES, *RATE_NAMES)
 DESIRED_COLUMNS = ("t", *ACTIVE_NAMES, *RATE_NAMES)
