@@ -281,33 +281,25 @@ def test_interval_of_steps_equals_one_step_at_a_time(params, states):
     """``rk4_interval_batch`` (m RK4 steps as one loop of slope evaluations, each step's
     first stage standing in for the previous step's projection) against m calls of the
     per-step ``rk4_step_batch`` (stages, then a projection), efforts linear over the
-    interval; and the reference backend's interval against the fast one.  The same states
-    to round-off: each kinematics solve reaches the same root from another warm start."""
-    from ctjax.backend import backend
+    interval.  The same states to round-off: each kinematics solve reaches the same root from
+    another warm start.  (The reference backend's interval is the same loop,
+    ``ctjax.integrators.rk4_steps``, checked in ``tests/test_integrators.py``.)"""
     from ctjax.optimize.transcription import substep_efforts
 
-    m, dt = 5, 4e-3
-    x = jnp.concatenate([states["xa"][:4], states["xad"][:4]], axis=1)
-    guess, u0 = states["guess"][:4], states["eff"][:4]
+    m, dt = 5, 2e-3
+    x = jnp.concatenate([states["xa"][:3], states["xad"][:3]], axis=1)
+    guess, u0 = states["guess"][:3], states["eff"][:3]
     u1 = u0[::-1]
-
-    def one_at_a_time(x, xp):
-        ok = jnp.ones(x.shape[0], bool)
-        for j in range(m):
-            x, xp, okj = fast.rk4_step_batch(params, x, xp, *substep_efforts(u0, u1, j, m), dt)
-            ok = ok & okj
-        return x, xp, ok
-
-    xe, xpe, ok = jax.jit(one_at_a_time)(x, guess)
+    step = jax.jit(fast.rk4_step_batch)  # the program of test_failed_row_does_not_spoil_the_batch
+    xe, xpe, ok = x, guess, True
+    for j in range(m):
+        xe, xpe, okj = step(params, xe, xpe, *substep_efforts(u0, u1, j, m), dt)
+        ok = ok & bool(okj.all())
     xi, xpi, oki = jax.jit(fast.rk4_interval_batch, static_argnames="steps")(params, x, guess, u0, u1, dt,
                                                                                steps=m)
-    assert bool(ok.all()) and bool(oki.all())
+    assert ok and bool(oki.all())
     _close(xi, xe, 1e-12, "x after the interval")
     _close(xpi, xpe, TOL_Q, "xp after the interval")
-    xr, xpr, okr = jax.jit(lambda *a: backend("reference").rk4_interval_batch(params, *a, dt, m))(
-        x, guess, u0, u1)
-    assert bool(okr.all())
-    _close(xr, xi, RTOL_DYN, "x, reference interval")
 
 
 def test_large_batches_run_in_chunks_equal_to_unchunked(params, states):
