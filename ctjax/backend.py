@@ -50,6 +50,8 @@ class Backend(NamedTuple):
       (:func:`ctjax.kinematics.forward_kinematics`);
     * ``state_derivative(params, x (12,), efforts (6,), xp_guess (18,))`` →
       ``(xdot (12,), xp (18,), converged ())`` (Eq. 36, :func:`state_derivative`);
+    * ``state_jacobian_rows(params, x (n, 12), efforts (n, 6), xp_guess (n, 18))`` →
+      ``∂ẋ/∂x`` (n, 12, 12) with the efforts held fixed;
     * ``rk4_step(params, x, xp_guess, u0, u1, dt)`` → ``(x_next, xp_next, converged)``,
       efforts linear from ``u0`` to ``u1`` over the step (:func:`rk4_step`);
       ``rk4_step_batch`` the same over rows ``x`` (B, 12), ``xp_guess`` (B, 18),
@@ -78,6 +80,7 @@ class Backend(NamedTuple):
     name: str
     forward_kinematics: Callable
     state_derivative: Callable
+    state_jacobian_rows: Callable
     rk4_step: Callable
     rk4_step_batch: Callable
     rk4_interval_batch: Callable
@@ -162,6 +165,14 @@ def rk4_step(params: Params, x: jax.Array, xp_guess: jax.Array, u0: jax.Array, u
     return _rk4_step(params, x, xp_guess, u0, u1, dt)
 
 
+def _state_jacobian_rows(params: Params, x, efforts, xp_guess):
+    """``state_jacobian_rows`` of the reference: ``vmap`` of ``jax.jacfwd`` of its state derivative."""
+    def one(x_, u_, xp_):
+        return jax.jacfwd(lambda z: _state_derivative(params, z, u_, xp_)[0])(x_)
+
+    return jax.vmap(one)(x, efforts, xp_guess)
+
+
 def _rk4_interval(params: Params, x, xp_guess, u0, u1, dt, steps):
     return rk4_steps(_derivative(params, _state_derivative),
                      lambda j, c, _x: u0 + ((j + c) / steps) * (u1 - u0), x, xp_guess, dt, steps,
@@ -204,6 +215,7 @@ _TABLE = {
         name="fast",
         forward_kinematics=fast.forward_kinematics,
         state_derivative=fast.state_derivative,
+        state_jacobian_rows=fast.state_jacobian_rows,
         rk4_step=fast.rk4_step,
         rk4_step_batch=fast.rk4_step_batch,
         rk4_interval_batch=fast.rk4_interval_batch,
@@ -221,6 +233,7 @@ _TABLE = {
         name="reference",
         forward_kinematics=_reference_forward_kinematics,
         state_derivative=_state_derivative,
+        state_jacobian_rows=_state_jacobian_rows,
         rk4_step=_rk4_step,
         rk4_step_batch=jax.vmap(_rk4_step, in_axes=(None, 0, 0, 0, 0, None)),
         rk4_interval_batch=_rk4_interval_batch,

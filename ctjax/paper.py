@@ -73,19 +73,14 @@ def linearised_growth_rates(params: Params, x: jax.Array, xp: jax.Array, u: jax.
     with closed ``xp`` (n, 18) and efforts ``u`` (n, 6) held fixed (1/s): the local
     exponential growth rate of open-loop deviations (Eq. 36 linearised).  ``dynamics``:
     whose state derivative (:func:`ctjax.backend.backend`)."""
-    J = np.asarray(_state_jacobians(dynamics)(params, x, xp, u))
+    J = np.asarray(_state_jacobians(dynamics)(params, x, u, xp))
     return np.array([np.max(np.linalg.eigvals(Ji).real) for Ji in J])
 
 
 @functools.cache
 def _state_jacobians(dynamics: str):
-    derivative = backend(dynamics).state_derivative
-
-    def jac(params, x_, xp_, u_):
-        return jax.jacfwd(lambda z: derivative(params, z, u_, xp_)[0])(x_)
-
     # kept on disk once traced (tracing the Jacobian of the whole model costs seconds)
-    return stored(jax.vmap(jac, in_axes=(None, 0, 0, 0)), name="state_jacobians", key=dynamics)
+    return stored(backend(dynamics).state_jacobian_rows, name="state_jacobians", key=dynamics)
 
 
 def paper_pd_gains(params: Params, omega: float = 30.0, zeta: float = 1.0,

@@ -302,6 +302,25 @@ def test_interval_of_steps_equals_one_step_at_a_time(params, states):
     _close(xpi, xpe, TOL_Q, "xp after the interval")
 
 
+# Central differences of the state derivative with step 1e-6: truncation ~1e-12 · (third derivative of ẋ), round-off
+# ~1e-16 · |ẋ| / 1e-6 ~ 1e-8 for |ẋ| ~ 100; so 1e-6 of the Jacobian's scale separates them.
+RTOL_FD_JAC = 1e-6
+
+
+def test_state_jacobian_rows_match_differences(params, states):
+    """``state_jacobian_rows`` (one forward-mode pass over 12 n columns) against central
+    differences of the state derivative, column by column, at two states."""
+    x = jnp.concatenate([states["xa"][:2], states["xad"][:2]], axis=1)
+    u, guess = states["eff"][:2], states["guess"][:2]
+    J = jax.jit(fast.state_jacobian_rows)(params, x, u, guess)
+    f = jax.jit(lambda z, e, g: fast.state_derivative(params, z, e, g)[0])
+    h = 1e-6
+    for i in range(2):
+        fd = np.stack([(f(x[i] + h * np.eye(12)[k], u[i], guess[i]) - f(x[i] - h * np.eye(12)[k], u[i], guess[i]))
+                       / (2 * h) for k in range(12)], axis=1)
+        _close(J[i], fd, RTOL_FD_JAC, f"dxdot/dx at state {i}")
+
+
 def test_large_batches_run_in_chunks_equal_to_unchunked(params, states):
     """A batch of ``2 * CHUNK + 3`` rows runs as a ``lax.map`` over chunks (strided
     columns, the last chunk padded): every row equals the same rows evaluated in one

@@ -44,7 +44,14 @@ from ctjax.fast.dynamics import (
     reduced_model,
     reduced_model_fast,
 )
-from ctjax.fast.integrate import rk4_interval_batch, rk4_law_batch, rk4_step, rk4_step_batch, state_derivative
+from ctjax.fast.integrate import (
+    rk4_interval_batch,
+    rk4_law_batch,
+    rk4_step,
+    rk4_step_batch,
+    state_derivative,
+    state_jacobian_rows,
+)
 from ctjax.fast.kinematics import _cfg as _cfg
 from ctjax.fast.kinematics import _geometry as _geometry
 from ctjax.fast.kinematics import _wrench_rows as _wrench_rows
@@ -60,7 +67,7 @@ __all__ = [
     "forward_kinematics", "forward_dynamics", "reduced_model", "reduced_model_fast",
     "state_derivative", "rk4_step", "rk4_law_batch", "inverse_dynamics", "loop_residual",
     "singularity_measure", "passive_constraint_jacobian",
-    "forward_kinematics_batch", "forward_dynamics_batch", "rk4_step_batch", "rk4_interval_batch",
+    "forward_kinematics_batch", "forward_dynamics_batch", "rk4_step_batch", "rk4_interval_batch", "state_jacobian_rows",
     "inverse_dynamics_batch", "CHUNK", "PACK_BYTES",
 ]
 # Internals that tests read: _cfg, _geometry, _wrench_rows, _factor_small, _solve, _solve_t, _pack.

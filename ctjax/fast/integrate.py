@@ -107,6 +107,22 @@ def state_derivative(params: Params, x: jax.Array, efforts: jax.Array, xp_guess:
     return xdot[:, 0], jnp.concatenate([w.lo, w.up])[:, 0], ok[0]
 
 
+@public(shapes={"x": (None, 12), "efforts": (None, 6), "xp_guess": (None, 18)})
+def state_jacobian_rows(params: Params, x: jax.Array, efforts: jax.Array, xp_guess: jax.Array) -> jax.Array:
+    """``∂ẋ/∂x`` (n, 12, 12) (Eq. 36 linearised, efforts held fixed) at rows ``x`` (n, 12), with
+    ``efforts`` (n, 6) and passive warm starts ``xp_guess`` (n, 18).
+
+    One forward-mode pass of the batch-last state derivative over ``12 n`` columns (row ``i``
+    repeated once per direction ``k``, seeded with ``e_k``): the program is one JVP of the model,
+    where ``vmap`` of ``jax.jacfwd`` would trace two more transformations of it.
+    """
+    n = x.shape[0]
+    X, U, XP = (jnp.repeat(a.T, 12, axis=1) for a in _f64(x, efforts, xp_guess))
+    V = jnp.tile(jnp.eye(12), (1, n))  # column 12 i + k: direction e_k at row i
+    _, dx = jax.jvp(lambda xs: _state_derivative(params, xs, U, _warm(XP, xs[:6]))[0], (X,), (V,))
+    return dx.T.reshape(n, 12, 12).transpose(0, 2, 1)
+
+
 @public(shapes={"x": (12,), "xp_guess": (18,), "u0": (6,), "u1": (6,), "dt": ()})
 def rk4_step(params: Params, x: jax.Array, xp_guess: jax.Array, u0: jax.Array, u1: jax.Array,
              dt: float | jax.Array):
