@@ -518,7 +518,7 @@ def track_path(
         # refreshed in jumps (every 5 ms) jolts the servo (~1 % effort spikes).  So M̃
         # follows the run step by step, from the last step's own qM and efc_J.
         M_t = np.asarray(effective_inertia if fixed else
-                         closed_loop_inertia(m, d, forward=False), float)
+                         closed_loop_inertia(m, d, forward=False, dof=dof), float)
         M_t = np.diag(M_t) if M_t.ndim == 1 else M_t
         return M_t * omega**2, 2.0 * zeta * M_t * omega
 
@@ -573,18 +573,21 @@ def start_effort(m, d, xadd) -> np.ndarray:
     return u
 
 
-def closed_loop_inertia(m, d, *, forward: bool = True) -> np.ndarray:
+def closed_loop_inertia(m, d, *, forward: bool = True, dof=None) -> np.ndarray:
     """``M̃ = Nᵀ M N`` (6, 6) at ``d``'s configuration from MuJoCo's own mass matrix and
     closure Jacobian (``N = [−J_p⁻¹ J_a; I]``, Eq. 31–33), actuator order, kg m² / kg.
 
     With ``forward=False`` it uses ``d``'s current ``qM`` and ``efc_J`` as they are
-    (after a step: those of its last stage), without running ``mj_forward``.
+    (after a step: those of its last stage), without running ``mj_forward``.  ``dof``: the
+    degrees of freedom of ``COORD_NAMES`` in ``m`` (24,), looked up when not given (a loop
+    that calls this every step passes them: the lookup by name costs as much as the rest).
     """
     import mujoco
 
     if forward:
         mujoco.mj_forward(m, d)
-    dof = np.array([m.jnt_dofadr[m.joint(n).id] for n in COORD_NAMES])
+    if dof is None:
+        dof = np.array([m.jnt_dofadr[m.joint(n).id] for n in COORD_NAMES])
     J = np.asarray(d.efc_J).reshape(d.nefc, m.nv)[:18][:, dof]
     N = np.concatenate([-np.linalg.solve(J[:, :18], J[:, 18:]), np.eye(6)])
     M = np.zeros((m.nv, m.nv))
