@@ -26,7 +26,7 @@ import jax.numpy as jnp
 from ctjax import fast
 from ctjax._api import public
 from ctjax.geometry import constraint_residual
-from ctjax.integrators import linear_inputs, rk4, rk4_steps
+from ctjax.integrators import interval_inputs, linear_inputs, rk4, rk4_steps
 from ctjax.inverse_dynamics import inverse_dynamics as _reference_inverse_dynamics
 from ctjax.kinematics import forward_kinematics as _reference_forward_kinematics
 from ctjax.kinematics import singularity_measure as _reference_singularity_measure
@@ -174,9 +174,8 @@ def _state_jacobian_rows(params: Params, x, efforts, xp_guess):
 
 
 def _rk4_interval(params: Params, x, xp_guess, u0, u1, dt, steps):
-    return rk4_steps(_derivative(params, _state_derivative),
-                     lambda j, c, _x: u0 + ((j + c) / steps) * (u1 - u0), x, xp_guess, dt, steps,
-                     deps=(params, u0, u1, dt))
+    return rk4_steps(_derivative(params, _state_derivative), interval_inputs(u0, u1, steps), x, xp_guess,
+                     dt, steps, deps=(params, u0, u1, dt))
 
 
 def _rk4_interval_batch(params: Params, x, xp_guess, u0, u1, dt, steps):

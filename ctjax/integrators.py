@@ -118,6 +118,12 @@ def linear_inputs(u0, u1):
     return lambda c, _x: u0 + c * (u1 - u0)
 
 
+def interval_inputs(u0, u1, m):
+    """``inputs(j, c, x)`` of :func:`rk4_steps` for efforts linear from ``u0`` to ``u1`` over
+    all ``m`` steps (one control interval)."""
+    return lambda j, c, _x: u0 + ((j + c) / m) * (u1 - u0)
+
+
 def rk4_steps(derivative, inputs, x, xp_guess, h, m, deps=()):
     """``m`` classical RK4 steps of length ``h`` (s) in one loop of ``4m + 1`` slope
     evaluations, ending with the loop closure at the last state.

@@ -50,13 +50,14 @@ def _run_one(module: str, argv: list[str], timeout_s: float, log: Path) -> int:
     deadlock ctjax avoids)."""
     cmd = [sys.executable, str(Path(__file__).resolve().parent / f"{module}.py"), *argv]
     log.parent.mkdir(parents=True, exist_ok=True)
-    for attempt in (1, 2):
-        with open(log, "w") as out:
+    with open(log, "w") as out:  # both attempts, and the time-out between them
+        for attempt in (1, 2):
             try:
                 return subprocess.run(cmd, timeout=timeout_s, stdout=out, stderr=subprocess.STDOUT).returncode
             except subprocess.TimeoutExpired:
                 out.write(f"   {module}: no result after {timeout_s:.0f} s (attempt {attempt}); "
                           + ("retrying\n" if attempt == 1 else "giving up\n"))
+                out.flush()
     return 1
 
 

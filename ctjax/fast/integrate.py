@@ -14,7 +14,7 @@ from ctjax._api import public
 from ctjax.fast._algebra import _col, _f64, _in_chunks, _rows_to_cols
 from ctjax.fast.dynamics import _forward_dynamics_rates
 from ctjax.fast.kinematics import _forward_kinematics
-from ctjax.integrators import linear_inputs, rk4, rk4_steps
+from ctjax.integrators import interval_inputs, linear_inputs, rk4, rk4_steps
 from ctjax.params import Params
 
 
@@ -80,17 +80,11 @@ def _rk4_step(params: Params, x, xp_guess, u0, u1, dt):
     return _rk4_cols(params, x, xp_guess, linear_inputs(u0, u1), dt, (u0, u1))
 
 
-def _interval_inputs(u0, u1, m):
-    """``inputs(j, c, xs)`` of :func:`ctjax.integrators.rk4_steps` for efforts linear from
-    ``u0`` to ``u1`` over ``m`` steps."""
-    return lambda j, c, _x: u0 + ((j + c) / m) * (u1 - u0)
-
-
 def _rk4_interval(params: Params, x, xp_guess, u0, u1, dt, m):
     """``m`` RK4 steps on columns (:func:`ctjax.integrators.rk4_steps`), efforts linear from
     ``u0`` to ``u1`` (6, B) over them; returns ``(x_end (12, B), xp_end (18, B), ok (B,))``."""
     x_end, w, ok = rk4_steps(lambda xs, u, w: _state_derivative(params, xs, u, w),
-                             _interval_inputs(u0, u1, m), x, _warm(xp_guess, x[:6]), dt, m,
+                             interval_inputs(u0, u1, m), x, _warm(xp_guess, x[:6]), dt, m,
                              deps=(params, u0, u1))
     return x_end, jnp.concatenate([w.lo, w.up]), ok
 
