@@ -129,7 +129,7 @@ def run(args: argparse.Namespace) -> int:
             f"{where}: the robot does not assemble at actuators "
             f"{dict(zip(ACTIVE_NAMES, np.round(x0[:6], 6).tolist(), strict=True))} "
             f"(loop-closure residual {float(sol.residual):.3e} m); no output written")
-    res = simulate(params, (t, u), dt=dt, n_steps=n_steps, x0=x0, xp0=sol.xp,
+    res = simulate(params, (t, u), dt=dt, n_steps=n_steps, x0=x0, xp0=np.asarray(sol.q)[:18],
                    dynamics=args.dynamics)
     valid = np.asarray(res.valid)
     n = int(valid.sum())
@@ -153,7 +153,7 @@ def run(args: argparse.Namespace) -> int:
               f"to {args.output}", file=sys.stderr)
         return 1
     print(f"wrote {args.output}: {n} rows, t = {times[0]:.6g} .. {times[-1]:.6g} s, dt = "
-          f"{dt:g} s; max loop-closure residual {float(np.max(res.residual)):.2e} m")
+          f"{dt:g} s; max loop-closure residual {float(np.max(np.asarray(res.residual))):.2e} m")
     return 0
 
 

@@ -18,6 +18,7 @@ from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from ctjax._api import public
 from ctjax.backend import Backend, backend
@@ -34,22 +35,23 @@ __all__ = ["simulate", "effort_table", "horizon", "batch_size", "initial_states"
 
 
 # ----------------------------------------------------------- validate inputs
-def effort_table(efforts: tuple[Any, Any]) -> tuple[jax.Array, jax.Array]:
-    """``(table_t (K,), table_u (K, 6) or (B, K, 6))`` as float64, or ``ValueError`` saying
-    what is wrong (shapes, times not strictly increasing, non-finite efforts)."""
-    table_t = jnp.asarray(efforts[0], jnp.float64)
-    table_u = jnp.asarray(efforts[1], jnp.float64)
+def effort_table(efforts: tuple[Any, Any]) -> tuple[np.ndarray, np.ndarray]:
+    """``(table_t (K,), table_u (K, 6) or (B, K, 6))`` as float64 NumPy arrays, or
+    ``ValueError`` saying what is wrong (shapes, times not strictly increasing, non-finite
+    efforts).  Checked on the host: no device program is compiled for it."""
+    table_t = np.asarray(efforts[0], np.float64)
+    table_u = np.asarray(efforts[1], np.float64)
     if table_t.ndim != 1 or table_t.shape[0] < 1:
         raise ValueError(f"effort table times must have shape (K,), got {table_t.shape}")
     if table_u.shape[-2:] != (table_t.shape[0], 6) or table_u.ndim not in (2, 3):
         raise ValueError(
             f"effort table must have shape ({table_t.shape[0]}, 6) or (B, {table_t.shape[0]}, 6)"
             f" to match its {table_t.shape[0]} times, got {table_u.shape}")
-    if table_t.shape[0] > 1 and not bool(jnp.all(jnp.diff(table_t) > 0)):
-        k = int(jnp.argmin(jnp.diff(table_t) > 0))
+    if table_t.shape[0] > 1 and not np.all(np.diff(table_t) > 0):
+        k = int(np.argmin(np.diff(table_t) > 0))
         raise ValueError(f"effort table times must increase strictly; row {k + 1} "
                          f"({float(table_t[k + 1])} s) follows {float(table_t[k])} s")
-    if not bool(jnp.all(jnp.isfinite(table_u))):
+    if not np.all(np.isfinite(table_u)):
         raise ValueError("effort table holds non-finite values")
     return table_t, table_u
 
@@ -66,23 +68,26 @@ def size_class(n: int, least: int = 16) -> int:
 
 
 def pad_table(table_t, table_u, rows: int):
-    """The effort table padded to ``rows`` rows: times past the end, each one table span (at least
-    1 s) after the last, with the last row's efforts.  Linear interpolation clamps beyond the last
-    time, so every interpolated value is unchanged."""
+    """The effort table (NumPy arrays) padded to ``rows`` rows: times past the end, each one
+    table span (at least 1 s) after the last, with the last row's efforts.  Linear
+    interpolation clamps beyond the last time, so every interpolated value is unchanged."""
     extra = rows - table_t.shape[0]
     if extra <= 0:
         return table_t, table_u
-    span = jnp.maximum(table_t[-1] - table_t[0], 1.0)
-    t_pad = table_t[-1] + span * jnp.arange(1, extra + 1)
-    last = table_u[..., -1:, :]
-    u_pad = jnp.broadcast_to(last, (*table_u.shape[:-2], extra, 6))
-    return jnp.concatenate([table_t, t_pad]), jnp.concatenate([table_u, u_pad], axis=-2)
+    span = max(table_t[-1] - table_t[0], 1.0)
+    t_pad = table_t[-1] + span * np.arange(1, extra + 1)
+    u_pad = np.broadcast_to(table_u[..., -1:, :], (*table_u.shape[:-2], extra, 6))
+    return np.concatenate([table_t, t_pad]), np.concatenate([table_u, u_pad], axis=-2)
 
 
 def trim_rows(res: SimulationResult, rows: int) -> SimulationResult:
-    """The result's first ``rows`` output rows (those of the requested horizon)."""
-    return res._replace(t=res.t[..., :rows], x=res.x[..., :rows, :], xp=res.xp[..., :rows, :],
-                        residual=res.residual[..., :rows], valid=res.valid[..., :rows])
+    """The result's first ``rows`` output rows (those of the requested horizon), cut on the
+    host (a device slice would compile a program per shape)."""
+    def cut(a, axis):
+        return jnp.asarray(np.asarray(a)[(Ellipsis, slice(rows)) + (slice(None),) * axis])
+
+    return res._replace(t=cut(res.t, 0), x=cut(res.x, 1), xp=cut(res.xp, 1),
+                        residual=cut(res.residual, 0), valid=cut(res.valid, 0))
 
 
 def horizon(table_t, dt, duration, n_steps, t0, max_steps) -> tuple[float, int, int]:

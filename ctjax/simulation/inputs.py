@@ -13,8 +13,10 @@ from collections.abc import Callable
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from ctjax.backend import backend
+from ctjax.geometry import home_configuration
 from ctjax.params import Params
 from ctjax.program_store import stored
 
@@ -27,7 +29,7 @@ DEFAULT_B = 0.35  # m: the default initial state rests at home with every b_i at
 
 def default_x0() -> jax.Array:
     """Rest at the ``docs/conventions.md`` home pose with ``b = 0.35`` m (12,)."""
-    return jnp.concatenate([jnp.zeros(3), jnp.full(3, DEFAULT_B), jnp.zeros(6)])
+    return jnp.asarray(np.concatenate([np.zeros(3), np.full(3, DEFAULT_B), np.zeros(6)]))
 
 
 def interpolate_efforts(table_t: jax.Array, table_u: jax.Array, t: jax.Array) -> jax.Array:
@@ -89,18 +91,33 @@ def initial_state(
     if x0 is None:
         x0 = default_x0()
     x0 = jnp.asarray(x0, dtype=jnp.float64)
-    return x0, close_loops(params, x0[:6], xp_guess, dynamics).xp
+    return x0, _head(close_loops(params, _head(x0, 6), xp_guess, dynamics).q, 18)
+
+
+def _head(a, n):
+    """``a[:n]``, cut on the host when ``a`` is concrete (a device slice compiles a program)."""
+    return a[:n] if isinstance(a, jax.core.Tracer) else jnp.asarray(np.asarray(a)[:n])
 
 
 def close_loops(params: Params, xa, guess=None, dynamics: str = "fast"):
     """Forward kinematics at actuators ``xa`` (6,) (rad, m) from ``guess`` (18,) (None: the home
-    pose): the :class:`~ctjax.KinematicsSolution` of the backend ``dynamics``, compiled once per
-    process and kept in the program store.  Check ``converged`` (it does not raise)."""
-    return _fk_jit(dynamics)(params, jnp.asarray(xa, jnp.float64), guess)
+    pose at the mean of ``b``): the :class:`~ctjax.KinematicsSolution` of the backend
+    ``dynamics``, compiled once per process and kept in the program store (one program with
+    and without a guess).  Check ``converged`` (it does not raise)."""
+    home = guess is None
+    guess = np.zeros(18) if home else guess
+    return _fk_jit(dynamics)(params, jnp.asarray(xa, jnp.float64), jnp.asarray(guess, jnp.float64),
+                             home)
 
 
 # Jitted once (eager forward kinematics would retrace its Newton loops on every call), the traced
 # program kept on disk (ctjax/program_store.py).
 @functools.cache
 def _fk_jit(dynamics: str):
-    return stored(backend(dynamics).forward_kinematics, name="forward_kinematics", key=dynamics)
+    fk = backend(dynamics).forward_kinematics
+
+    def close(params, xa, guess, home):
+        start = jnp.where(home, home_configuration(params, jnp.mean(xa[3:]), check=False)[:18], guess)
+        return fk(params, xa, start)
+
+    return stored(close, name="close_loops", key=dynamics)
