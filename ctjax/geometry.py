@@ -296,22 +296,28 @@ def constraint_residual(params: Params, q: jax.Array) -> jax.Array:
     return _constraint_residual(params, q)
 
 
-def _home_configuration(params: Params, b, check: bool = False) -> jax.Array:
-    b = jnp.asarray(b, dtype=jnp.float64)
+def _home_configuration(params: Params, b, check: bool = False, xp=jnp) -> jax.Array:
+    """The home pose with the array module ``xp``: ``jnp`` (traceable) or ``np`` (on the host,
+    for concrete inputs: eager ``jnp`` would compile a program per operation)."""
+    b = xp.asarray(b, dtype=xp.float64)
     cu, cd = robot.home_cosines(params, b)
     if check and not (abs(float(cu)) <= 1 and abs(float(cd)) <= 1):
         raise ValueError(
             f"home pose with b = {float(b)} m does not assemble: needs |b - r_Q| <= l_u "
             "and |b - r_o| <= l_d"
         )
-    au = jnp.arccos(jnp.clip(cu, -1.0, 1.0))
-    ad = jnp.arccos(jnp.clip(cd, -1.0, 1.0))
-    yP, yQ = robot.home_heights(params, au, ad, sin=jnp.sin)
-    z = jnp.zeros(())
-    return jnp.concatenate([
-        jnp.stack([z, yQ, z, z, z, z]), jnp.stack([z, yP, z, z, z, z]),
-        jnp.full(3, au), jnp.full(3, ad), jnp.zeros(3), jnp.full(3, b),
+    au = xp.arccos(xp.clip(cu, -1.0, 1.0))
+    ad = xp.arccos(xp.clip(cd, -1.0, 1.0))
+    yP, yQ = robot.home_heights(params, au, ad, sin=xp.sin)
+    z = xp.zeros(())
+    return xp.concatenate([
+        xp.stack([z, yQ, z, z, z, z]), xp.stack([z, yP, z, z, z, z]),
+        xp.full(3, au), xp.full(3, ad), xp.zeros(3), xp.full(3, b),
     ])
+
+
+# The parameters the home pose reads (robot.home_cosines, robot.home_heights).
+_HOME_FIELDS = ("r_Q", "l_u", "r_o", "l_d", "h_s", "h_r")
 
 
 @public(shapes={"b": ()}, jit=False)
@@ -325,4 +331,9 @@ def home_configuration(
     ``b`` that cannot assemble raises ``ValueError``; without it (jit-safe) the cosines
     are clipped, and a Newton solve started there reports non-convergence.
     """
-    return _home_configuration(params, b, check)
+    try:  # concrete, unbatched inputs: computed on the host
+        values = {n: float(getattr(params, n)) for n in _HOME_FIELDS}
+        b_host = float(b)
+    except TypeError:  # traced (a ConcretizationTypeError is a TypeError) or batched
+        return _home_configuration(params, b, check)
+    return jnp.asarray(_home_configuration(values, b_host, check, xp=np))

@@ -75,20 +75,31 @@ def inverse_dynamics(
     return h[18:] + Ja.T @ lam, lam
 
 
-@public(shapes={"xa": (None, 6), "guess": (18,)})
+@public(shapes={"xa": (None, 6), "guess": (18,)}, jit=False)
 def follow_path(params: Params, xa: jax.Array, guess: jax.Array | None = None) -> KinematicsSolution:
     """Forward kinematics along rows of actuator values ``xa`` (T, 6), warm-started (jitted).
 
     Starts from ``guess`` (18,) or, by default, from the home pose (docs/conventions.md) at the mean
     of the first row's ``b`` and walks a straight line in actuator space to the first
-    row (continuation), so that a first row far from home still assembles.
+    row (continuation), so that a first row far from home still assembles.  Compiled once
+    per number of rows, the traced program kept in the program store.
     """
     xa = jnp.asarray(xa, dtype=jnp.float64)
     if guess is None:
-        home = forward_kinematics(params, jnp.concatenate([jnp.zeros(3), jnp.full(3, jnp.mean(xa[0, 3:]))]))
-        s = jnp.linspace(0.0, 1.0, _CONTINUATION_STEPS)[:, None]
-        ramp = home.xa[None] * (1 - s) + xa[0][None] * s
-        guess = _scan_fk(params, ramp, home.xp).xp[-1]
+        return _follow_path_from_home(params, xa)
+    return _follow_path_from(params, xa, jnp.asarray(guess, dtype=jnp.float64))
+
+
+@partial(stored, name="follow_path_from_home")
+def _follow_path_from_home(params: Params, xa: jax.Array) -> KinematicsSolution:
+    home = forward_kinematics(params, jnp.concatenate([jnp.zeros(3), jnp.full(3, jnp.mean(xa[0, 3:]))]))
+    s = jnp.linspace(0.0, 1.0, _CONTINUATION_STEPS)[:, None]
+    ramp = home.xa[None] * (1 - s) + xa[0][None] * s
+    return _scan_fk(params, xa, _scan_fk(params, ramp, home.xp).xp[-1])
+
+
+@partial(stored, name="follow_path")
+def _follow_path_from(params: Params, xa: jax.Array, guess: jax.Array) -> KinematicsSolution:
     return _scan_fk(params, xa, guess)
 
 

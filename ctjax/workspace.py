@@ -140,15 +140,26 @@ def _cond_batch(params: Params, q: jax.Array) -> jax.Array:
     return jax.vmap(lambda qq: singularity_measure(params, qq))(q)
 
 
-def _chunked(fn, params, *arrays, batch=_BATCH):
-    """Apply a jitted batch kernel in fixed-size chunks (last one padded)."""
+def _chunked(fn, params, *arrays, batch=_BATCH, small=None):
+    """Apply a jitted batch kernel in fixed-size chunks of ``batch`` rows (the last one padded).
+
+    With ``small`` (a second compiled size), a remainder of at most ``batch // 2`` rows runs in
+    chunks of ``small`` rows instead of one padded chunk of ``batch``: a solve costs about the
+    same per row at either size, so padding is the waste (a front of 40 rows: 2 calls of 32
+    instead of one of 256)."""
     n = arrays[0].shape[0]
-    outs = []
-    for start in range(0, n, batch):
-        parts = [a[start:start + batch] for a in arrays]
+    arrays = [np.asarray(a) for a in arrays]
+    sizes = [batch] * (n // batch)
+    rest = n - batch * len(sizes)
+    if rest:
+        sizes += [small] * -(-rest // small) if small and rest <= batch // 2 else [batch]
+    outs, start = [], 0
+    for size in sizes:
+        parts = [a[start:start + size] for a in arrays]
+        start += size
         m = parts[0].shape[0]
-        if m < batch:
-            parts = [np.concatenate([p, np.repeat(p[:1], batch - m, axis=0)]) for p in parts]
+        if m < size:
+            parts = [np.concatenate([p, np.repeat(p[:1], size - m, axis=0)]) for p in parts]
         res = fn(params, *[jnp.asarray(p) for p in parts])
         res = res if isinstance(res, tuple) else (res,)
         outs.append([np.asarray(r)[:m] for r in res])
@@ -190,7 +201,8 @@ def _one_orientation(params, x, y, z, rpy, cond_max, seed_xyz, batch):
     home = _home_guess(params)
 
     # 1. every node from the home pose
-    q0, ok0 = _chunked(_ik_batch, params, poses, np.tile(home[6:], (n, 1)), batch=batch)
+    q0, ok0 = _chunked(_ik_batch, params, poses, np.tile(home[6:], (n, 1)), batch=batch,
+                       small=_SMALL_BATCH)
     good0 = ok0 & home_mode(q0)
     assembled = ok0.copy()
 
@@ -237,9 +249,9 @@ def _one_orientation(params, x, y, z, rpy, cond_max, seed_xyz, batch):
             redo = np.nonzero(~near)[0]
             tries[dst[redo]] += 1
             if redo.size:
-                b = batch if redo.size > _SMALL_BATCH else _SMALL_BATCH
                 qn[redo], okn[redo] = _chunked(
-                    _ik_batch, params, poses[dst[redo]], q[src[redo], 6:], batch=b)
+                    _ik_batch, params, poses[dst[redo]], q[src[redo], 6:], batch=batch,
+                    small=_SMALL_BATCH)
             assembled[dst] |= okn
             fine = okn & home_mode(qn)
             q[dst[fine]] = qn[fine]

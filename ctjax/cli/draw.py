@@ -34,10 +34,6 @@ from ctjax.workspace import WORKSPACE_COND, singularity_warning, within_limits
 COMMAND = "draw"
 HELP = "3D drawing of the robot at given actuators (PNG)"
 
-# Forward kinematics along rows (T, 6), continued from home (ctjax.follow_path),
-# compiled once per number of rows (draw and animate use it).
-
-
 def add_arguments(p: argparse.ArgumentParser) -> None:
     add_params_option(p)
     add_vector(p, "--actuators", ("BETA1", "BETA2", "BETA3", "B1", "B2", "B3"),
