@@ -7,9 +7,10 @@ to a mass or a length just works, and ``jax.vmap`` over a batch of parameters (s
 
 Construction validates: a bad value raises :class:`ParamsError` naming the field; a
 physically implausible but usable value (an inertia that violates the triangle
-inequality of its principal moments, as the paper's own ``I_Q`` does) warns with
-:class:`ParamsWarning`.  Pytrees rebuilt by JAX transformations (tracers, gradients)
-bypass validation, since a gradient of a mass may well be negative.
+inequality of its principal moments) warns with :class:`ParamsWarning`, except the
+paper's own ``I_Q``, which violates it and is documented in ``docs/conventions.md``.
+Pytrees rebuilt by JAX transformations (tracers, gradients) bypass validation, since a
+gradient of a mass may well be negative.
 """
 
 from __future__ import annotations
@@ -320,8 +321,11 @@ def _validate(values: dict[str, Any]) -> dict[str, np.ndarray]:
             raise ParamsError(
                 f"{name} must be positive semidefinite, its principal moments are {eig.tolist()}"
             )
-        # Triangle inequality of principal moments: A + B >= C for a real body.
-        if eig[0] + eig[1] < eig[2] - 1e-12 * scale:
+        # Triangle inequality of principal moments: A + B >= C for a real body.  The paper's own
+        # tensor (I_Q) is known to violate it and documented (docs/conventions.md): no warning
+        # for it, so that the default robot does not warn on every construction.
+        paper_value = np.array_equal(I, np.asarray(_PAPER_INERTIA[name], dtype=float))
+        if eig[0] + eig[1] < eig[2] - 1e-12 * scale and not paper_value:
             warnings.warn(
                 f"{name} violates the triangle inequality of principal moments "
                 f"({eig[0]:.6g} + {eig[1]:.6g} < {eig[2]:.6g} kg m^2): no real body has it; "

@@ -111,9 +111,7 @@ def main(argv: list[str] | None = None) -> int:
                     help="skip the eigenvalues of the linearised dynamics")
     args = ap.parse_args(argv)
     duration, dt = (2.0, 0.005) if args.quick else (args.duration, args.dt)
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", ctjax.ParamsWarning)  # the paper's I_Q (docs/conventions.md)
-        params = ctjax.Params.paper()
+    params = ctjax.Params.paper()
     t0 = time.perf_counter()
     check = paper_forward_check(params, "eq42", duration=duration, dt=dt, omega=args.omega,
                                 linearised=not args.no_linearised, progress=True)

@@ -17,7 +17,6 @@ from __future__ import annotations
 import argparse
 import json
 import sys
-import warnings
 from pathlib import Path
 
 import jax
@@ -75,9 +74,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--dt", type=float, default=0.01, help="sample spacing, s (default 0.01)")
     ap.add_argument("--quick", action="store_true", help="coarser sampling (dt = 0.05 s)")
     args = ap.parse_args(argv)
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", ctjax.ParamsWarning)  # the paper's I_Q, documented
-        params = ctjax.Params.paper() if args.params is None else ctjax.Params.from_file(args.params)
+    params = ctjax.Params.paper() if args.params is None else ctjax.Params.from_file(args.params)
     dt = 0.05 if args.quick else args.dt
     t = np.linspace(0.0, 10.0, int(round(10.0 / dt)) + 1)
     args.output.mkdir(parents=True, exist_ok=True)

@@ -38,9 +38,7 @@ _B_RANGE = (0.32, 0.42)  # m
 
 @pytest.fixture(scope="session")
 def params() -> ctjax.Params:
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", ctjax.ParamsWarning)  # the paper's I_Q (docs/conventions.md)
-        return ctjax.Params.paper()
+    return ctjax.Params.paper()
 
 
 @pytest.fixture(scope="session")

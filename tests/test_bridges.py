@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import subprocess
 import sys
-import warnings
 from pathlib import Path
 
 import jax
@@ -52,9 +51,7 @@ def _other_params() -> ctjax.Params:
         I_Lu=np.diag([0.012, 0.0001, 0.012]), I_Ld=np.diag([0.009, 0.0, 0.0085]))
 
 
-with warnings.catch_warnings():
-    warnings.simplefilter("ignore", ctjax.ParamsWarning)  # the paper's I_Q, on purpose
-    PARAMS = {"paper": ctjax.Params.paper(), "other": _other_params()}
+PARAMS = {"paper": ctjax.Params.paper(), "other": _other_params()}
 
 
 @pytest.fixture(scope="module", params=sorted(PARAMS))

@@ -15,8 +15,7 @@ ROUND_OFF = 1e-9  # relative: two float64 formulations of the same dynamics
 
 @pytest.fixture(scope="module")
 def params():
-    with pytest.warns(ctjax.ParamsWarning):  # the paper's I_Q (docs/conventions.md)
-        return ctjax.Params.paper()
+    return ctjax.Params.paper()
 
 
 def test_casadi_model_matches_ctjax(params):

@@ -9,7 +9,6 @@ take minutes to compile.  (The benchmark's smoke run is tests/test_benchmark_smo
 from __future__ import annotations
 
 import importlib
-import warnings
 
 import jax
 import jax.numpy as jnp
@@ -35,9 +34,7 @@ RTOL_GRAD = 1e-8
 
 @pytest.fixture(scope="module")
 def params():
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", ctjax.ParamsWarning)  # the paper's I_Q (docs/conventions.md)
-        return ctjax.Params.paper()
+    return ctjax.Params.paper()
 
 
 @pytest.fixture(scope="module")

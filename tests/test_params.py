@@ -26,10 +26,19 @@ def test_paper_defaults_match_table3_and_model_md(params):
     assert params.m_Q.dtype == jnp.float64
 
 
-def test_paper_I_Q_warns_but_is_kept():
-    with pytest.warns(ParamsWarning, match="I_Q violates the triangle inequality"):
+def test_paper_I_Q_is_kept_without_a_warning_and_any_other_implausible_inertia_warns():
+    """The paper's I_Q violates the triangle inequality (principal moments 0.0300 + 0.02997 <
+    0.06003 kg m²; docs/conventions.md): kept as the default, and the default robot, or a copy
+    with other fields changed, constructs silently; the same defect in a user's tensor warns."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", ParamsWarning)
         p = Params.paper()
+        p.replace(b_min=0.29)
     assert float(p.I_Q[1, 1]) == 0.06
+    eig = np.linalg.eigvalsh(np.asarray(p.I_Q))
+    assert eig[0] + eig[1] < eig[2]  # the defect is real: the exemption is what keeps it quiet
+    with pytest.warns(ParamsWarning, match="I_Q violates the triangle inequality"):
+        Params.paper(I_Q=[[0.03, 0, 0], [0, 0.061, 0.001], [0, 0.001, 0.03]])
 
 
 def test_link_com_defaults_follow_overridden_lengths():

@@ -14,7 +14,6 @@ import os
 import subprocess
 import sys
 import textwrap
-import warnings
 from pathlib import Path
 
 import jax
@@ -47,9 +46,7 @@ INV_RTOL = 1e-10      # ‖J_p⁻¹‖_F, Gauss–Jordan against LAPACK: ~cond·
 
 
 def _params(**kw):
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", ctjax.ParamsWarning)  # the paper's I_Q (docs/conventions.md)
-        return ctjax.Params.paper(**kw)
+    return ctjax.Params.paper(**kw)
 
 
 @pytest.fixture(scope="module")

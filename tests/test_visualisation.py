@@ -55,9 +55,7 @@ def solve_fk(params, xa):
 
 @pytest.fixture(scope="module")
 def params():
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", ctjax.ParamsWarning)  # the paper's own I_Q
-        return ctjax.Params.paper()
+    return ctjax.Params.paper()
 
 
 def ry(a):

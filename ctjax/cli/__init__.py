@@ -109,7 +109,7 @@ def main(argv: list[str] | None = None) -> int:
             old_handlers[sig] = signal.signal(sig, _on_sigterm)
     try:
         with warnings.catch_warnings(), contextlib.ExitStack() as stack:
-            # The paper's own I_Q triggers a ParamsWarning; say it once, briefly.
+            # each warning (a user's implausible inertia, say) once, briefly
             warnings.simplefilter("once")
             if getattr(args, "quiet", False):
                 devnull = stack.enter_context(open(os.devnull, "w"))
