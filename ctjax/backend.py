@@ -26,7 +26,7 @@ import jax.numpy as jnp
 from ctjax import fast
 from ctjax._api import public
 from ctjax.geometry import constraint_residual
-from ctjax.integrators import interval_inputs, linear_inputs, rk4, rk4_steps
+from ctjax.integrators import interval_inputs, linear_inputs, rk4, rk4_carried, rk4_steps
 from ctjax.inverse_dynamics import inverse_dynamics as _reference_inverse_dynamics
 from ctjax.kinematics import forward_kinematics as _reference_forward_kinematics
 from ctjax.kinematics import singularity_measure as _reference_singularity_measure
@@ -60,12 +60,15 @@ class Backend(NamedTuple):
       ``steps`` RK4 steps of every row, efforts linear from ``u0`` to ``u1`` over all of them,
       with one projection per step fewer (:func:`ctjax.integrators.rk4_steps`); returns
       ``(x_end, xp_end, converged (B,))``;
-    * ``rk4_rows(params, X (B, 12), XP (B, 18), t, dt, efforts_row, data, data_axes, deps)``:
-      one RK4 step of every row from time ``t`` (s) under a control law, the efforts at
-      stage time ``t_`` and state ``x_`` (12,) being ``efforts_row(t_, x_, d)`` with ``d``
-      row ``i`` of ``data`` (leading axes ``data_axes``, ``None`` where shared); ``deps``
-      what ``efforts_row`` reads (:func:`ctjax.integrators.rk4`).  Returns
-      ``(X_next, XP_next, converged (B,))``;
+    * ``rk4_carried_rows(params, X (B, 12), K1 (B, 12), W, t, h, efforts_row, data, data_axes,
+      deps)``: one RK4 step of length ``h`` (s) of every row from time ``t`` (s) under a control
+      law, its first slope ``K1`` carried in and the next one returned
+      (:func:`ctjax.integrators.rk4_carried`); the efforts at stage time ``t_`` and state
+      ``x_`` (12,) are ``efforts_row(t_, x_, d)`` with ``d`` row ``i`` of ``data`` (leading
+      axes ``data_axes``, ``None`` where shared); ``deps`` what ``efforts_row`` reads.
+      ``W`` is the backend's warm start, from ``warm_rows(XP (B, 18), X)``, its passive
+      coordinates ``warm_xp(W)`` (B, 18).  Returns ``(X_next, K_next, W_next, converged (B,))``;
+      ``h = 0`` gives the slope and the loop closure at ``X``;
     * ``forward_dynamics(params, q (24,), xad (6,), efforts (6,))`` → ``Ẍa`` (6,);
       ``inverse_dynamics(params, q, xad, xadd, method)`` → ``(efforts (6,), λ (18,))``;
       ``reduced_model(params, q, xad)`` → ``ReducedModel`` (Eq. 34);
@@ -84,7 +87,9 @@ class Backend(NamedTuple):
     rk4_step: Callable
     rk4_step_batch: Callable
     rk4_interval_batch: Callable
-    rk4_rows: Callable
+    rk4_carried_rows: Callable
+    warm_rows: Callable
+    warm_xp: Callable
     forward_dynamics: Callable
     inverse_dynamics: Callable
     reduced_model: Callable
@@ -183,26 +188,25 @@ def _rk4_interval_batch(params: Params, x, xp_guess, u0, u1, dt, steps):
     return jax.vmap(one)(x, xp_guess, u0, u1)
 
 
-def _rk4_rows_vmapped(params, X, XP, t, dt, efforts_row, data, data_axes, deps):
-    """``rk4_rows`` of the reference: ``vmap`` of the unbatched step."""
-    def one(x, xp, d):
-        return rk4(_derivative(params, _state_derivative),
-                   _projection(params, _reference_forward_kinematics),
-                   lambda c, xs: efforts_row(t + c * dt, xs, d), x, xp, dt,
-                   deps=(params, t, dt, deps))
+def _rk4_carried_rows_vmapped(params, X, K1, W, t, h, efforts_row, data, data_axes, deps):
+    """``rk4_carried_rows`` of the reference: ``vmap`` of the unbatched step (``W`` is ``XP``)."""
+    def one(x, k1, xp, d):
+        return rk4_carried(_derivative(params, _state_derivative),
+                           lambda c, xs: efforts_row(t + c * h, xs, d), x, k1, xp, h,
+                           deps=(params, t, h, deps))
 
-    return jax.vmap(one, in_axes=(0, 0, data_axes))(X, XP, data)
+    return jax.vmap(one, in_axes=(0, 0, 0, data_axes))(X, K1, W, data)
 
 
-def _rk4_rows_fast(params, X, XP, t, dt, efforts_row, data, data_axes, deps):
-    """``rk4_rows`` by :func:`ctjax.fast.rk4_law_batch`: the batch as its last axis, about
-    twice as fast as ``vmap`` of the unbatched step (whose batch-first layout leaves XLA
+def _rk4_carried_rows_fast(params, X, K1, W, t, h, efforts_row, data, data_axes, deps):
+    """``rk4_carried_rows`` by :func:`ctjax.fast.rk4_carried_rows`: the batch as its last axis,
+    about twice as fast as ``vmap`` of the unbatched step (whose batch-first layout leaves XLA
     tiny inner loops of 3 legs)."""
     def inputs(c, xs):
-        return jax.vmap(lambda x_, d: efforts_row(t + c * dt, x_, d), in_axes=(0, data_axes))(
+        return jax.vmap(lambda x_, d: efforts_row(t + c * h, x_, d), in_axes=(0, data_axes))(
             xs, data)
 
-    return fast.rk4_law_batch(params, X, XP, inputs, dt, deps=(t, dt, deps))
+    return fast.rk4_carried_rows(params, X, K1, W, inputs, h, deps=(t, h, deps))
 
 
 def _reference_reduced_model(params, q, xad):
@@ -218,7 +222,9 @@ _TABLE = {
         rk4_step=fast.rk4_step,
         rk4_step_batch=fast.rk4_step_batch,
         rk4_interval_batch=fast.rk4_interval_batch,
-        rk4_rows=_rk4_rows_fast,
+        rk4_carried_rows=_rk4_carried_rows_fast,
+        warm_rows=fast.warm_rows,
+        warm_xp=fast.warm_xp,
         forward_dynamics=fast.forward_dynamics,
         inverse_dynamics=fast.inverse_dynamics,
         reduced_model=fast.reduced_model,
@@ -236,7 +242,9 @@ _TABLE = {
         rk4_step=_rk4_step,
         rk4_step_batch=jax.vmap(_rk4_step, in_axes=(None, 0, 0, 0, 0, None)),
         rk4_interval_batch=_rk4_interval_batch,
-        rk4_rows=_rk4_rows_vmapped,
+        rk4_carried_rows=_rk4_carried_rows_vmapped,
+        warm_rows=lambda XP, X: jnp.asarray(XP, jnp.float64),
+        warm_xp=lambda W: W,
         forward_dynamics=forward_dynamics_virtual_work,
         inverse_dynamics=_reference_inverse_dynamics,
         reduced_model=_reference_reduced_model,

@@ -113,6 +113,43 @@ def rk4(derivative, project, inputs, x, xp_guess, h, deps=()):
     return x_next, xp_next, ok & ok_p
 
 
+# The evaluation points of :func:`rk4_carried` as combinations of the slopes [k1, k2, k3, k4]:
+# stages 2–4 and the end of the step, at fractions RK4_END_C of it.
+RK4_END_M = np.array([[0.5, 0, 0, 0], [0, 0.5, 0, 0], [0, 0, 1.0, 0], RK4_B])
+RK4_END_C = np.array([0.5, 0.5, 1.0, 1.0])
+
+
+def rk4_carried(derivative, inputs, x, k1, w, h, deps=()):
+    """One classical RK4 step whose first slope ``k1`` (the slope at ``x``) comes in, ending
+    with the slope at the new state, which is the next step's ``k1``.
+
+    Four slope evaluations in one loop: stages 2–4, then the end of the step, whose
+    kinematics solve is the loop closure (projection) at ``x_next``.  One solve per step
+    fewer than :func:`rk4` and one copy of the dynamics in the program (no separate
+    projection); the same states to round-off.  ``w`` is what ``derivative`` warm-starts
+    from (``xp``, or any pytree the callables agree on) and returns; a step of ``h = 0``
+    evaluates the slope and the closure at ``x`` (how a rollout gets its first ``k1``).
+
+    ``inputs(c, x) -> u`` and ``deps`` as in :func:`explicit_rk_stages`.  Returns
+    ``(x_next, k_next, w_next, converged)``, ``converged`` True when all four solves converged.
+    """
+    x = jnp.asarray(x, jnp.float64)
+    M = jnp.asarray(RK4_END_M, x.dtype)
+    C = jnp.asarray(RK4_END_C, x.dtype)
+
+    def body(i, carry):
+        K, w_, ok, _ = carry
+        xi = x + h * jnp.tensordot(M[i], K, axes=1)
+        ki, wi, oki = derivative(xi, inputs(C[i], xi), w_)
+        return K.at[jnp.minimum(i + 1, 3)].set(ki), wi, ok & oki, xi
+
+    K0 = jnp.zeros_like(x, shape=(4, *x.shape)).at[0].set(k1)
+    ok0 = jnp.ones_like(x[0], dtype=bool)
+    K0, w = carry_init((K0, w), (x, w, deps))
+    K, w, ok, x_next = jax.lax.fori_loop(0, 4, body, (K0, w, ok0, x))
+    return x_next, K[3], w, ok
+
+
 def linear_inputs(u0, u1):
     """``inputs`` for efforts linear over the step from ``u0`` to ``u1``."""
     return lambda c, _x: u0 + c * (u1 - u0)

@@ -1,8 +1,10 @@
-"""The RK stage loop's carries start with tangents (ctjax.integrators.carry_init).
+"""The RK integrators of ctjax.integrators: the stage loop's carries start with tangents
+(carry_init), and the step variants (m steps in one loop, the carried first slope) equal the
+plain step.
 
-Tracing cost is what this is for, so the tests count traces of the stage body's
-derivative rule (a Python side effect per JVP pass) and check that values and
-derivatives are untouched (exactly: the added tangent is an exact zero).
+Tracing cost is what carry_init is for, so its tests count traces of the stage body's
+derivative rule (a Python side effect per JVP pass) and check that values and derivatives
+are untouched (exactly: the added tangent is an exact zero).
 """
 
 import jax
@@ -10,7 +12,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax.custom_derivatives import SymbolicZero
 
-from ctjax.integrators import carry_init, linear_inputs, rk4, rk4_steps
+from ctjax.integrators import carry_init, linear_inputs, rk4, rk4_carried, rk4_steps
 
 
 def test_carry_init_is_the_identity_with_exact_derivatives():
@@ -106,3 +108,44 @@ def test_steps_loop_equals_repeated_steps():
     for jac in (jax.jacfwd, jax.jacrev):
         np.testing.assert_allclose(jac(lambda a: looped(x0, a, u1)[0])(u0),
                                    jac(lambda a: repeated(x0, a, u1))(u0), rtol=0, atol=1e-14)
+
+
+def test_carried_slope_step_equals_rk4_with_feedback():
+    """``rk4_carried`` (the first slope carried in, the end point's slope handed on) against
+    ``rk4`` on ẋ = A x + u(t, x), u a feedback law with a time term: the same stages, so the
+    same states to round-off, over 9 steps that start from a step of length 0 (which must
+    return the state unchanged and the slope at it); forward- and reverse-mode derivatives
+    agree with the plain steps' too.  Four slope evaluations per step (xp counts them)."""
+    A = jnp.array([[0.0, 1.0], [-4.0, -0.3]])
+    h, steps = 0.05, 9
+
+    def derivative(x, u, xp):
+        return A @ x + u, xp + 1.0, jnp.array(True)
+
+    def law(gain):
+        return lambda t, x: gain * jnp.array([jnp.sin(3.0 * t), -x[0]])
+
+    def plain(x, gain):
+        for k in range(steps):
+            x, _, _ = rk4(derivative, lambda xa, xp: (xp, jnp.array(True)),
+                          lambda c, xs, k=k: law(gain)((k + c) * h, xs), x, jnp.array(0.0), h)
+        return x
+
+    def carried(x, gain):
+        x, k1, n, ok = rk4_carried(derivative, lambda c, xs: law(gain)(0.0, xs), x, jnp.zeros(2),
+                                   jnp.array(0.0), 0.0, deps=(gain,))
+        x_start, n_start = x, n
+        for k in range(steps):
+            x, k1, n, ok_k = rk4_carried(derivative, lambda c, xs, k=k: law(gain)((k + c) * h, xs),
+                                         x, k1, n, h, deps=(gain,))
+            ok = ok & ok_k
+        return x, x_start, n_start, n, ok
+
+    x0, g = jnp.array([1.0, -0.5]), jnp.array(0.7)
+    xe, x_start, n_start, n, ok = carried(x0, g)
+    assert bool(ok) and float(n_start) == 4 and float(n) == 4 * (steps + 1)
+    np.testing.assert_array_equal(x_start, x0)
+    np.testing.assert_allclose(xe, plain(x0, g), rtol=0, atol=1e-14)
+    for jac in (jax.jacfwd, jax.jacrev):
+        np.testing.assert_allclose(jac(lambda a: carried(x0, a)[0])(g), jac(lambda a: plain(x0, a))(g),
+                                   rtol=0, atol=1e-14)

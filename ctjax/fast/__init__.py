@@ -45,12 +45,15 @@ from ctjax.fast.dynamics import (
     reduced_model_fast,
 )
 from ctjax.fast.integrate import (
+    rk4_carried_rows,
     rk4_interval_batch,
     rk4_law_batch,
     rk4_step,
     rk4_step_batch,
     state_derivative,
     state_jacobian_rows,
+    warm_rows,
+    warm_xp,
 )
 from ctjax.fast.kinematics import _cfg as _cfg
 from ctjax.fast.kinematics import _geometry as _geometry
@@ -68,6 +71,6 @@ __all__ = [
     "state_derivative", "rk4_step", "rk4_law_batch", "inverse_dynamics", "loop_residual",
     "singularity_measure", "passive_constraint_jacobian",
     "forward_kinematics_batch", "forward_dynamics_batch", "rk4_step_batch", "rk4_interval_batch", "state_jacobian_rows",
-    "inverse_dynamics_batch", "CHUNK", "PACK_BYTES",
+    "inverse_dynamics_batch", "rk4_carried_rows", "warm_rows", "warm_xp", "CHUNK", "PACK_BYTES",
 ]
 # Internals that tests read: _cfg, _geometry, _wrench_rows, _factor_small, _solve, _solve_t, _pack.

@@ -14,7 +14,7 @@ from ctjax._api import public
 from ctjax.fast._algebra import _col, _f64, _in_chunks, _rows_to_cols
 from ctjax.fast.dynamics import _forward_dynamics_rates
 from ctjax.fast.kinematics import _forward_kinematics
-from ctjax.integrators import interval_inputs, linear_inputs, rk4, rk4_steps
+from ctjax.integrators import interval_inputs, linear_inputs, rk4, rk4_carried, rk4_steps
 from ctjax.params import Params
 
 
@@ -170,3 +170,31 @@ def rk4_law_batch(params: Params, x: jax.Array, xp_guess: jax.Array,
     x, xp_guess = _f64(x, xp_guess)
     xn, xp, ok = _rk4_cols(params, x.T, xp_guess.T, lambda c, xs: inputs(c, xs.T).T, dt, deps)
     return xn.T, xp.T, ok
+
+
+def warm_rows(xp: jax.Array, x: jax.Array) -> _Warm:
+    """The warm start of :func:`rk4_carried_rows` at rows ``x`` (B, 12) with passive
+    coordinates ``xp`` (B, 18), each field with the rows first (no rates yet: a step of
+    length 0 computes them)."""
+    x, xp = _f64(x, xp)
+    return jax.tree.map(lambda a: a.T, _warm(xp.T, x[:, :6].T))
+
+
+def warm_xp(w: _Warm) -> jax.Array:
+    """The passive coordinates (B, 18) of a warm start of :func:`rk4_carried_rows`."""
+    return jnp.concatenate([w.lo, w.up], axis=1)
+
+
+def rk4_carried_rows(params: Params, x: jax.Array, k1: jax.Array, w: _Warm, inputs,
+                     h: float | jax.Array, deps=()):
+    """One RK4 step of every row with its first slope carried in
+    (:func:`ctjax.integrators.rk4_carried`): ``x``, ``k1`` (B, 12), ``w`` from
+    :func:`warm_rows` (or the previous step), ``inputs(c, xs) -> (B, 6)`` the efforts at
+    fraction ``c`` of the step at stage states ``xs`` (B, 12).  Returns ``(x_next (B, 12),
+    k_next (B, 12), w_next, converged (B,))``; ``x_next`` equals :func:`rk4_law_batch`'s to
+    round-off, with one kinematics solve per step fewer."""
+    x, k1 = _f64(x, k1)
+    xn, kn, wn, ok = rk4_carried(lambda xs, u, w_: _state_derivative(params, xs, u, w_),
+                                 lambda c, xs: inputs(c, xs.T).T, x.T, k1.T,
+                                 jax.tree.map(lambda a: a.T, w), h, deps=(params, deps))
+    return xn.T, kn.T, jax.tree.map(lambda a: a.T, wn), ok

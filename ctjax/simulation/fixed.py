@@ -76,50 +76,55 @@ def rollout_rows(params, x0, xp0, table_t, data, data_axes, dt, n_steps, t0, *, 
                  max_steps, block, cond_max, dynamics):
     """:func:`rollout` of a batch of rows: ``x0`` (B, 12), ``xp0`` (B, 18); ``data =
     (table_u, fb_args)`` per row along ``data_axes`` (``None``: shared).  One step of all
-    rows at a time (``Backend.rk4_rows``); a row that fails is frozen, the others go on."""
+    rows at a time (``Backend.rk4_carried_rows``); a row that fails is frozen, the others go on.
+
+    The scan's first step has length 0: it closes the loop at ``x0`` (``xp0`` may be only a
+    guess, so row 0 is exact too) and computes the first slope, so that the loop body is the
+    program's one copy of the dynamics."""
     be = backend(dynamics)
     dt = jnp.asarray(dt, jnp.float64)
     t0 = jnp.asarray(t0, jnp.float64)
     row_efforts = efforts_row(table_t, feedback)
     deps = (params, x0, table_t, data, dt, t0)
-    block = max(1, min(block, max_steps))
-    n_blocks = -(-max_steps // block)
-
-    def status_of(x_, xp_, ok_):
-        return classify(params, be, x_, xp_, ok_, cond_max)
+    n_rows = max_steps + 1  # the closure at x0, then max_steps steps
+    block = max(1, min(block, n_rows))
+    n_blocks = -(-n_rows // block)
 
     def step(carry, k):
-        x, xp, status, k_stop = carry
-        t = t0 + k * dt
+        # k = -1: the closure at x0 (a step of length 0); k >= 0: step k, from t0 + k dt
+        x, k1, w, status, taken = carry
+        h = jnp.where(k < 0, 0.0, dt)
         active = (k < n_steps) & (status == STATUS_OK)
 
         def advance(_):
-            x1, xp1, ok = be.rk4_rows(params, x, xp, t, dt, row_efforts, data, data_axes, deps)
-            s = status_of(x1, xp1, ok)
+            x1, k1n, w1, ok = be.rk4_carried_rows(params, x, k1, w, t0 + jnp.maximum(k, 0) * dt, h,
+                                                  row_efforts, data, data_axes, deps)
+            s = classify(params, be, x1, be.warm_xp(w1), ok, cond_max)
             good = active & (s == STATUS_OK)
             # Freeze a failed trajectory at its last good state: no NaN flows onwards.
-            return (jnp.where(good[:, None], x1, x), jnp.where(good[:, None], xp1, xp),
-                    jnp.where(active, s, status), jnp.where(good, k_stop + 1, k_stop))
+            keep = lambda new, old: jnp.where(good[:, None], new, old)  # noqa: E731
+            return (keep(x1, x), keep(k1n, k1), jax.tree.map(keep, w1, w),
+                    jnp.where(active, s, status), jnp.where(good, taken + 1, taken))
 
-        new = jax.lax.cond(jnp.any(active), advance, lambda _: (x, xp, status, k_stop), None)
-        return new, (new[0], new[1])
+        new = jax.lax.cond(jnp.any(active), advance, lambda _: carry, None)
+        return new, (new[0], be.warm_xp(new[2]))
 
     @jax.checkpoint
     def run_block(carry, ks):
         return jax.lax.scan(step, carry, ks)
 
-    ks = jnp.arange(n_blocks * block).reshape(n_blocks, block)
-    # Close the loop at x0 (xp0 may be only a guess) so row 0 is exact too.
-    sol0 = jax.vmap(lambda a, g: be.forward_kinematics(params, a, g))(x0[:, :6], xp0)
-    status0 = status_of(x0, sol0.xp, sol0.converged)
-    k0 = jnp.zeros(x0.shape[0], dtype=int)
-    carry0 = (*carry_init((x0, sol0.xp), deps), status0, k0)
-    (_, _, status, k_stop), (X, XP) = jax.lax.scan(run_block, carry0, ks)
+    ks = jnp.arange(n_blocks * block).reshape(n_blocks, block) - 1
     B = x0.shape[0]
-    X = jnp.concatenate([x0[None], X.reshape(-1, B, 12)[:max_steps]]).swapaxes(0, 1)
-    XP = jnp.concatenate([sol0.xp[None], XP.reshape(-1, B, 18)[:max_steps]]).swapaxes(0, 1)
-    rows = jnp.arange(max_steps + 1)
-    valid = (rows <= k_stop[:, None]) & (status0 == STATUS_OK)[:, None]
+    w0 = be.warm_rows(xp0, x0)
+    carry0 = (*carry_init((x0, jnp.zeros_like(x0), w0), deps), jnp.full(B, STATUS_OK),
+              jnp.zeros(B, dtype=int))
+    (_, _, _, status, taken), (X, XP) = jax.lax.scan(run_block, carry0, ks)
+    X = X.reshape(-1, B, 12)[:n_rows].swapaxes(0, 1)
+    XP = XP.reshape(-1, B, 18)[:n_rows].swapaxes(0, 1)
+    rows = jnp.arange(n_rows)
+    valid = rows < taken[:, None]  # row 0 is valid when the closure at x0 passed the screen
+    k_stop = jnp.maximum(taken - 1, 0)
     res = jax.vmap(jax.vmap(lambda xp, x: loop_residual_norm(params, be, xp, x[:6])))(XP, X)
     t = t0 + rows * dt
     return SimulationResult(t, X, XP, res, valid, status, t0 + k_stop * dt, k_stop)
+
