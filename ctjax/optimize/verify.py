@@ -3,8 +3,6 @@
 
 from __future__ import annotations
 
-import functools
-
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -20,36 +18,28 @@ from ctjax.simulation import STATUS_NAMES, rollout_adaptive
 __all__ = ["segment_trajectory", "verify"]
 
 
-@functools.cache
-def _fk_path(dynamics: str):
-    """Jitted forward kinematics along rows ``xa`` (T, 6) from ``guess`` (18,), warm-started
-    row by row (a failed row keeps the last good guess); returns ``q`` (T, 24)."""
-    fk = backend(dynamics).forward_kinematics
-
-    def path(params, xa, guess):
-        def step(g, a):
-            sol = fk(params, a, g)
-            return jnp.where(sol.converged, sol.xp, g), sol.q
-
-        return jax.lax.scan(step, guess, xa)[1]
-
-    return jax.jit(path)
-
-
-def _segments_dense(params, problem, efforts, nodes, xp_nodes, dynamics):
-    """Every RK4 state (N, m, 12) of each segment integrated from its node state."""
-    step_fn = backend(dynamics).rk4_step
+def _segments_dense(params, problem, efforts, nodes, home, dynamics):
+    """The loop closure at every node (warm-started node to node from ``home`` (18,); a failed
+    node keeps the last good guess) and every RK4 state of each segment integrated from its
+    node: ``(xp of node 0 (18,), X (N, m, 12), XP (N, m, 18))``, ``XP`` each step's projection."""
+    be = backend(dynamics)
     m = problem.steps_per_interval
+
+    def close(g, a):
+        sol = be.forward_kinematics(params, a, g)
+        return jnp.where(sol.converged, sol.xp, g), sol.xp
+
+    _, xp_nodes = jax.lax.scan(close, home, nodes[:, :6])
 
     def one(x, xp, a, b):
         def step(c, j):
-            x, xp = c
-            x, xp, _ = step_fn(params, x, xp, *substep_efforts(a, b, j, m), problem.dt)
-            return (x, xp), x
+            x, xp, _ = be.rk4_step(params, *c, *substep_efforts(a, b, j, m), problem.dt)
+            return (x, xp), (x, xp)
 
         return jax.lax.scan(step, (x, xp), jnp.arange(m))[1]
 
-    return jax.vmap(one)(nodes[:-1], xp_nodes, efforts[:-1], efforts[1:])
+    X, XP = jax.vmap(one)(nodes[:-1], xp_nodes[:-1], efforts[:-1], efforts[1:])
+    return xp_nodes[0], X, XP
 
 
 _segments_dense_jit = stored(_segments_dense, name="segments_dense", static_argnums=(1, 5))
@@ -60,17 +50,14 @@ def segment_trajectory(params: Params, problem: TrajOptProblem, efforts, nodes, 
     backend ``dynamics`` (:func:`ctjax.backend.backend`, as ``SolverOptions.dynamics``).
 
     ``efforts`` (N+1, 6), ``nodes`` (N+1, 12).  Returns numpy ``(t (N·m + 1,),
-    X (N·m + 1, 12), q (N·m + 1, 24))`` at every RK4 step (``q`` by forward kinematics
-    along the path)."""
-    nodes = jnp.asarray(nodes)
+    X (N·m + 1, 12), q (N·m + 1, 24))`` at every RK4 step (``q``: each step's loop closure)."""
     home = home_configuration(params, problem.b_start, check=False)[:18]
-    fk_path = _fk_path(dynamics)
-    xp_nodes = fk_path(params, nodes[:, :6], home)[:, :18]
-    seg = _segments_dense_jit(params, problem.structure(), jnp.asarray(efforts), nodes, xp_nodes[:-1], dynamics)
-    X = np.concatenate([np.asarray(nodes[:1]), np.asarray(seg).reshape(-1, 12)])
-    q = np.asarray(fk_path(params, jnp.asarray(X[:, :6]), home))
+    xp0, X, XP = _segments_dense_jit(params, problem.structure(), jnp.asarray(efforts, jnp.float64),
+                                     jnp.asarray(nodes, jnp.float64), home, dynamics)
+    X = np.concatenate([np.asarray(nodes, float)[:1], np.asarray(X).reshape(-1, 12)])
+    XP = np.concatenate([np.asarray(xp0)[None], np.asarray(XP).reshape(-1, 18)])
     t = np.linspace(0.0, problem.T, X.shape[0])
-    return t, X, q
+    return t, X, np.concatenate([XP, X[:, :6]], axis=1)
 
 
 def verify(params: Params, problem: TrajOptProblem, efforts, xa_goal, pose_goal,
