@@ -187,14 +187,16 @@ class TrajOptResult(NamedTuple):
 # ------------------------------------------------------------------- the problem
 def goal_pose(params: Params, problem: TrajOptProblem) -> jax.Array:
     """Goal pose of ``Q`` ``[x, y, z, psi, theta, phi]`` (6,): home (at ``b_start``) + shift."""
-    home = home_configuration(params, problem.b_start, check=False)[:6]
-    return jnp.concatenate([home[:3] + jnp.asarray(problem.goal_shift),
-                            jnp.asarray(problem.goal_angles, dtype=jnp.float64)])
+    home = home_configuration(params, problem.b_start, check=False)
+    xp = jnp if isinstance(home, jax.core.Tracer) else np  # on the host when concrete
+    home = xp.asarray(home)
+    return jnp.asarray(xp.concatenate([home[:3] + xp.asarray(problem.goal_shift),
+                                       xp.asarray(problem.goal_angles, dtype=xp.float64)]))
 
 
 def start_state(params: Params, problem: TrajOptProblem) -> jax.Array:
     """Start state ``[Xa, Ẋa]`` (12,): ``beta = 0``, ``b = b_start``, at rest."""
-    return jnp.concatenate([jnp.zeros(3), jnp.full(3, problem.b_start), jnp.zeros(6)])
+    return jnp.asarray(np.concatenate([np.zeros(3), np.full(3, problem.b_start), np.zeros(6)]))
 
 
 def goal_actuators(params: Params, pose_Q: jax.Array, b_guess: float = 0.35):

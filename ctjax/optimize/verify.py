@@ -13,7 +13,7 @@ from ctjax.optimize.problem import TrajOptProblem, start_state
 from ctjax.optimize.transcription import substep_efforts
 from ctjax.params import Params
 from ctjax.program_store import stored
-from ctjax.simulation import STATUS_NAMES, rollout_adaptive
+from ctjax.simulation import STATUS_NAMES, STATUS_OK, rollout_adaptive
 
 __all__ = ["segment_trajectory", "verify"]
 
@@ -74,14 +74,16 @@ def verify(params: Params, problem: TrajOptProblem, efforts, xa_goal, pose_goal,
     amplifies the RK4 model's discretisation error over the horizon; the errors say how
     far the optimiser's discrete model is from the continuous dynamics.
     """
+    # the inputs are built on the host (eager jax.numpy would compile a program per operation)
     x0 = start_state(params, problem)
-    xp0 = home_configuration(params, problem.b_start, check=False)[:18]
-    t_nodes = jnp.linspace(0.0, problem.T, problem.n_intervals + 1)
-    t_out = jnp.linspace(0.0, problem.T, problem.n_intervals * problem.steps_per_interval + 1)
-    res = _adaptive_jit(params, x0, xp0, t_nodes, jnp.asarray(efforts, jnp.float64), t_out, rtol, atol)
+    xp0 = np.asarray(home_configuration(params, problem.b_start, check=False))[:18]
+    t_nodes = np.linspace(0.0, problem.T, problem.n_intervals + 1)
+    t_out = np.linspace(0.0, problem.T, problem.n_intervals * problem.steps_per_interval + 1)
+    res = _adaptive_jit(params, x0, jnp.asarray(xp0), jnp.asarray(t_nodes), jnp.asarray(efforts, jnp.float64),
+                        jnp.asarray(t_out), rtol, atol)
     X = np.asarray(res.x)
     xf = X[-1]
-    q_end = np.concatenate([np.asarray(res.xp[-1]), xf[:6]])  # the integrator's closed loop at T
+    q_end = np.concatenate([np.asarray(res.xp)[-1], xf[:6]])  # the integrator's closed loop at T
     b_min, b_max, beta_max = (float(v) for v in problem.limits(params))
     excess = max(np.abs(X[:, :3]).max() - beta_max, X[:, 3:6].max() - b_max,
                  b_min - X[:, 3:6].min())
@@ -90,7 +92,7 @@ def verify(params: Params, problem: TrajOptProblem, efforts, xa_goal, pose_goal,
             "pose_error": float(np.abs(q_end[:6] - np.asarray(pose_goal)).max()),
             "actuator_error": float(np.abs(xf[:6] - np.asarray(xa_goal)).max()),
             "velocity_error": float(np.abs(xf[6:]).max()),
-            "max_limit_excess": float(excess), "kinematics_ok": bool(res.ok)}
+            "max_limit_excess": float(excess), "kinematics_ok": int(res.status) == STATUS_OK}
 
 
 _adaptive_jit = stored(lambda p, x0, xp0, tt, tu, to, rtol, atol: rollout_adaptive(
