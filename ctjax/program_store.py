@@ -11,7 +11,10 @@ A program's file name is a hash of everything its trace depends on: the program'
 key, the input tree, shapes and dtypes, the ctjax source (every ``.py`` file of the package), the
 versions of jax and jaxlib, x64, and the platform.  A file that cannot be read is deleted and the
 program traced again, so a stale or damaged entry costs a trace, never a wrong answer; files are
-written whole (to a temporary name, then renamed).
+written whole (to a temporary name, then renamed).  The folder holds at most :data:`MAX_BYTES`:
+a load marks its file as used (its modification time), and each new file removes the least
+recently used others beyond that (each change of the ctjax source leaves a set of files that no
+process of the new source reads).
 
 The plain ``jax.jit`` runs instead whenever storing could be wrong or is not possible: under
 another transformation (an argument is a tracer), with a static key whose ``repr`` is not stable
@@ -39,9 +42,12 @@ import numpy as np
 
 from ctjax.io import OutputError, atomic_path
 
-__all__ = ["stored", "store_dir", "set_store_dir"]
+__all__ = ["stored", "store_dir", "set_store_dir", "prune", "MAX_BYTES"]
 
 _MAGIC = b"ctjax-program-1\n"
+#: The most bytes of exported programs the store keeps (least recently used removed first); one
+#: source's programs for the whole test suite take about 20 MB.
+MAX_BYTES = 512 * 2**20
 _DIR: Path | None = None
 _SOURCE_HASH: str | None = None
 _JIT = object()  # memo marker: this key runs the plain jit
@@ -253,7 +259,10 @@ class Stored:
                 header, blob = _read(path)
                 if header.get("material") != json.loads(json.dumps(material)):
                     raise ValueError("key mismatch")
-                return _Entry(self._name, jax.export.deserialize(bytearray(blob)), header["out"])
+                entry = _Entry(self._name, jax.export.deserialize(bytearray(blob)), header["out"])
+                with contextlib.suppress(OSError):  # used now (a read-only store: no matter)
+                    os.utime(path)
+                return entry
             except Exception:  # damaged, truncated, or from elsewhere: trace again
                 with contextlib.suppress(OSError):
                     path.unlink()
@@ -272,7 +281,32 @@ class Stored:
             return _JIT
         with contextlib.suppress(OSError, OutputError):  # a read-only cache: this process still uses it
             _write(path, {"material": material, "out": box["spec"]}, bytes(blob))
+            prune(path.parent, keep=path)
         return _Entry(self._name, exported, box["spec"])
+
+
+def prune(folder: Path, max_bytes: int | None = None, keep: Path | None = None) -> list[Path]:
+    """Remove the least recently used program files of ``folder`` until the rest take at most
+    ``max_bytes`` (default :data:`MAX_BYTES`), never ``keep``; returns the removed paths.  A file
+    another process removes or is writing at the same time is skipped."""
+    limit = MAX_BYTES if max_bytes is None else max_bytes
+    files = []
+    for f in folder.glob("*.jaxexport"):
+        with contextlib.suppress(OSError):
+            st = f.stat()
+            files.append((st.st_mtime, st.st_size, f))
+    total = sum(size for _, size, _ in files)
+    removed = []
+    for _, size, f in sorted(files, key=lambda e: e[0]):
+        if total <= limit:
+            break
+        if keep is not None and f == keep:
+            continue
+        with contextlib.suppress(OSError):
+            f.unlink()
+            removed.append(f)
+            total -= size
+    return removed
 
 
 def stored(fn: Callable | None = None, *, name: str | None = None, key: Any = (),

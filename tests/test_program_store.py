@@ -2,6 +2,9 @@
 jit's answer, a later process loads it instead of tracing, and a damaged, stale or unstorable
 entry falls back to tracing, never to a wrong answer or a crash."""
 
+import os
+import time
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -112,3 +115,31 @@ def test_configure_puts_the_store_beside_the_cache(tmp_path, monkeypatch):
     finally:  # the suite's own cache again
         program_store.set_store_dir(old_store)
         jax.config.update("jax_compilation_cache_dir", old_cache)
+
+
+def test_store_keeps_its_recently_used_programs_within_its_size(store, params, monkeypatch):
+    """A load marks its file as used; a new file removes the least recently used others beyond
+    the store's size (here: room for the new program and one old file of 1 kB)."""
+    old = []
+    for i in range(3):  # files of earlier sources, oldest first
+        f = store / f"solver-{i:032x}.jaxexport"
+        f.write_bytes(b"x" * 1000)
+        os.utime(f, (1e9 + i, 1e9 + i))
+        old.append(f)
+    monkeypatch.setattr(program_store, "MAX_BYTES", 0)
+    _goal_actuators_jit(params, POSE, 0.35)  # written: every other file is over a size of 0
+    (new,) = store.glob("goal_actuators-*.jaxexport")
+    assert [f.exists() for f in old] == [False, False, False] and new.exists()
+    size = new.stat().st_size
+    for f in old:
+        f.write_bytes(b"x" * 1000)
+    now = time.time()
+    os.utime(old[0], (now - 3000, now - 3000))  # old[0] least recently used; old[1], old[2] newer
+    os.utime(old[1], (now - 200, now - 200))
+    os.utime(old[2], (now - 100, now - 100))
+    os.utime(new, (now - 1000, now - 1000))  # older than old[1] and old[2] ...
+    _goal_actuators_jit._memo.clear()
+    _goal_actuators_jit(params, POSE, 0.35)  # ... until this load marks it as used
+    assert new.stat().st_mtime > now - 100
+    removed = program_store.prune(store, max_bytes=size + 1000)
+    assert removed == [old[0], old[1]] and old[2].exists() and new.exists()
