@@ -127,4 +127,3 @@ def rollout_rows(params, x0, xp0, table_t, data, data_axes, dt, n_steps, t0, *, 
     res = jax.vmap(jax.vmap(lambda xp, x: loop_residual_norm(params, be, xp, x[:6])))(XP, X)
     t = t0 + rows * dt
     return SimulationResult(t, X, XP, res, valid, status, t0 + k_stop * dt, k_stop)
-
