@@ -126,8 +126,13 @@ def _build(spec, leaves) -> Any:
 
 
 def _arrays(leaves) -> list:
-    """Python and numpy scalars as 0-d arrays (strongly typed, as the stored program's inputs)."""
-    return [np.asarray(x) if isinstance(x, float | int | bool | np.generic) else x for x in leaves]
+    """Python and numpy scalars as 0-d arrays (strongly typed, as the stored program's inputs),
+    and JAX arrays as numpy arrays: an array an earlier program returned carries its device
+    placement into the lowered program, so the same call would lower (and compile) to a second
+    program, depending on where its inputs came from."""
+    host = lambda x: isinstance(x, float | int | bool | np.generic) or (  # noqa: E731
+        isinstance(x, jax.Array) and not isinstance(x, jax.core.Tracer))
+    return [np.asarray(x) if host(x) else x for x in leaves]
 
 
 # ------------------------------------------------------------------ files
@@ -220,6 +225,16 @@ class Stored:
         if call is None:
             return self._jit(*args)
         return call(leaves)
+
+    def prepare(self, *args) -> None:
+        """Compile (or load from the caches) the program for these arguments without running
+        it: a later call with arguments of the same shapes runs at once.  Safe in a
+        background thread while this process works on something else."""
+        call, leaves = self.entry(*args)
+        if call is None:
+            self._jit.lower(*args).compile()
+        else:
+            call.jitted.lower(*leaves).compile()
 
     def aot(self, *args) -> tuple[Callable, float, float, float]:
         """Compile ahead of time for these arguments: ``(run, trace_s, lower_s, xla_s)``, where

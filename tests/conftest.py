@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import warnings
 
 import jax
@@ -10,6 +11,14 @@ import numpy as np
 import pytest
 
 import ctjax
+
+# The suite compiles some 400 distinct programs and runs most of them a few times: LLVM at
+# optimisation level 0 compiles them with about 30 % less CPU time (the whole cold run 28 -> 20
+# CPU-minutes) while they run slower (the small solver's solve 2.6x), a trade that pays here
+# and nowhere else (the command line keeps XLA's default).  Set before JAX starts its backend,
+# inherited by the commands the tests start; a level the user set is kept.
+if "xla_backend_optimization_level" not in os.environ.get("XLA_FLAGS", ""):
+    os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + " --xla_backend_optimization_level=0").strip()
 
 # The test run uses ctjax's runtime policy, as the command line does: compiled programs shared
 # through the on-disk cache (across test files, workers and runs), one XLA intra-op thread.

@@ -143,3 +143,19 @@ def test_store_keeps_its_recently_used_programs_within_its_size(store, params, m
     assert new.stat().st_mtime > now - 100
     removed = program_store.prune(store, max_bytes=size + 1000)
     assert removed == [old[0], old[1]] and old[2].exists() and new.exists()
+
+
+def test_a_prepared_program_runs_later_without_compiling_again(store, params, monkeypatch):
+    """``prepare`` with host arrays compiles the program a later call runs, also when that
+    call's inputs are arrays another program returned (their device placement would otherwise
+    lower to a second program), and the call gives the plain jit's answer."""
+    pose_from_a_program = jax.device_put(POSE, jax.devices()[0])  # committed, as a stored program's output
+    _goal_actuators_jit.prepare(params, np.zeros(6), 0.35)
+    from jax._src import compiler
+
+    seen = []
+    real = compiler.compile_or_get_cached
+    monkeypatch.setattr(compiler, "compile_or_get_cached", lambda *a, **k: seen.append(1) or real(*a, **k))
+    got = _goal_actuators_jit(params, pose_from_a_program, 0.35)
+    assert seen == [], "the call compiled (or loaded) its program again"
+    _close(got, _expected(params))

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import argparse
 import math
+import threading
 from pathlib import Path
 
 from ctjax.io import InputError, read_json, read_toml
@@ -174,3 +175,26 @@ def check_steps(what: str, duration: float, dt: float, option: str = "--dt",
         raise ValueError(f"{option} {dt:g}: {what} would need about {n * bytes_per_step / 2**30:.3g} "
                          f"GiB for {n} steps, more than the limit of {MAX_MEMORY_BYTES / 2**30:g} GiB")
     return n
+
+
+# ------------------------------------------------------------ background work
+class Background:
+    """``fn(*args)`` running in a thread: a command compiles the programs it needs later
+    (``Stored.prepare``) while it works on something else.  :meth:`wait` joins it; a failure
+    there is dropped, since the later call compiles for itself and reports.  The thread is
+    not a daemon: a process that ends early (an error, Ctrl-C) waits for it to finish its
+    compile, as interpreter shutdown under a running XLA compile is not safe."""
+
+    def __init__(self, fn, *args):
+        self._thread = threading.Thread(target=self._run, args=(fn, *args), name="ctjax-prepare")
+        self._thread.start()
+
+    @staticmethod
+    def _run(fn, *args):
+        try:
+            fn(*args)
+        except Exception:  # noqa: BLE001 - the real call reports it
+            pass
+
+    def wait(self) -> None:
+        self._thread.join()

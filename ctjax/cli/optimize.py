@@ -36,6 +36,7 @@ import numpy as np
 
 from ctjax.cli._common import (
     MAX_MEMORY_BYTES,
+    Background,
     add_alias,
     add_params_option,
     add_vector,
@@ -54,6 +55,7 @@ from ctjax.optimize import (
     check_goal,
     goal_pose,
     limit_violations,
+    prepare_checks,
     segment_trajectory,
     verify,
 )
@@ -116,12 +118,14 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def _solve_jax(params, problem, xa_goal, args):
-    from ctjax.optimize import compile_solver, initial_guess
+    from ctjax.optimize import compile_solver, initial_guess, prepare_solver
 
     opts = SolverOptions(progress=not args.quiet, dynamics=args.dynamics, hessian=args.hessian,
                          **({} if args.max_iter is None else {"max_iter": args.max_iter}))
     t0 = time.perf_counter()
+    ready = Background(prepare_solver, params, problem, opts, xa_goal)  # beside the start point
     init = initial_guess(params, problem, xa_goal, dynamics=opts.dynamics)
+    ready.wait()
     solver = compile_solver(params, problem, opts, xa_goal, init)
     compile_s = time.perf_counter() - t0
     t0 = time.perf_counter()
@@ -150,9 +154,15 @@ def _solve_ipopt(params, problem, xa_goal, args):
                 status=r.status)
 
 
-def run(args: argparse.Namespace) -> int:
-    from ctjax.plots.optimisation import plot_convergence, plot_efforts, plot_motion
+def _prepare_outputs(params, problem, dynamics) -> None:
+    """What the outputs need after the solve, made ready while it runs: the plotting module
+    (matplotlib's import), the dense motion's and the re-simulation's programs."""
+    import ctjax.plots.optimisation  # noqa: F401
 
+    prepare_checks(params, problem, dynamics)
+
+
+def run(args: argparse.Namespace) -> int:
     # options of the other method are an error, not silently ignored
     if args.method == "jax" and args.ipopt_hessian is not None:
         raise ValueError("--ipopt-hessian applies to --method ipopt only")
@@ -195,7 +205,11 @@ def run(args: argparse.Namespace) -> int:
     out = args.output
     out.mkdir(parents=True, exist_ok=True)
     solver = _solve_jax if args.method == "jax" else _solve_ipopt
+    outputs = Background(_prepare_outputs, params, problem, args.dynamics)  # while the solver works
     r = solver(params, problem, xa_goal, args)
+    outputs.wait()
+    from ctjax.plots.optimisation import plot_convergence, plot_efforts, plot_motion
+
     U, nodes = r["efforts"], r["nodes"]
     t_nodes = np.linspace(0.0, problem.T, problem.n_intervals + 1)
     write_table(out / "efforts.csv", {"t": t_nodes, **{n: U[:, i] for i, n in

@@ -41,7 +41,7 @@ Modules, one concern each:
 * :mod:`~ctjax.optimize.guess`: the start point (:func:`initial_guess`);
 * :mod:`~ctjax.optimize.curvature`: the constraints' curvature (exact-Hessian steps);
 * :mod:`~ctjax.optimize.solver`: the SQP (:func:`solve`, :func:`solve_batch`,
-  :func:`compile_solver`);
+  :func:`compile_solver`, :func:`prepare_solver`);
 * :mod:`~ctjax.optimize.verify`: the dense motion and an independent re-simulation.
 
 Units: SI throughout (rad, m, s, N·m, N).
@@ -67,16 +67,16 @@ from ctjax.optimize.problem import (
     limit_violations,
     start_state,
 )
-from ctjax.optimize.solver import CompiledSolver, compile_solver, solve, solve_batch
+from ctjax.optimize.solver import CompiledSolver, compile_solver, prepare_solver, solve, solve_batch
 from ctjax.optimize.transcription import continuity, segment_rollout, single_shooting_rollout
-from ctjax.optimize.verify import segment_trajectory, verify
+from ctjax.optimize.verify import prepare_checks, segment_trajectory, verify
 
 __all__ = [
     "TrajOptProblem", "SolverOptions", "TrajOptResult", "History", "TrajOptError",
     "EFFORT_WEIGHTS", "HESSIANS", "goal_pose", "goal_actuators", "start_state", "effort_hessian",
     "effort_cost", "initial_guess", "segment_rollout", "continuity", "single_shooting_rollout",
-    "solve", "solve_batch", "compile_solver", "CompiledSolver", "check_goal", "limit_violations",
-    "segment_trajectory", "verify",
+    "solve", "solve_batch", "compile_solver", "CompiledSolver", "prepare_solver", "check_goal", "limit_violations",
+    "segment_trajectory", "verify", "prepare_checks",
 ]
 
 # Old name (one release): ``ctjax.rollout`` is the simulator's fixed-step rollout.

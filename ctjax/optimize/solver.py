@@ -39,6 +39,7 @@ from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from ctjax.optimize.curvature import scatter_blocks, segments_curvature
 from ctjax.optimize.guess import initial_guess
@@ -63,7 +64,8 @@ from ctjax.params import Params
 from ctjax.program_store import stored
 from ctjax.runtime import ensure_x64
 
-__all__ = ["ACTIVE_TOL", "ACTIVE_WINDOW", "solve", "solve_batch", "compile_solver", "CompiledSolver"]
+__all__ = ["ACTIVE_TOL", "ACTIVE_WINDOW", "solve", "solve_batch", "compile_solver", "CompiledSolver",
+           "prepare_solver"]
 
 # The limits' working set (m and rad): a row is held as an equality when violated by more
 # than ACTIVE_TOL (above round-off, so a row the last step put on its bound and let go
@@ -452,3 +454,16 @@ def compile_solver(params: Params, problem: TrajOptProblem = _PROBLEM,
     fn = _solve_batch_jit if batched else _solve_jit
     compiled, trace_s, lower_s, xla_s = fn.aot(params, problem.structure(), options, xa_goal, init)
     return CompiledSolver(problem, options, batched, xa_goal, init, trace_s, lower_s, xla_s, compiled)
+
+
+def prepare_solver(params: Params, problem: TrajOptProblem = _PROBLEM, options: SolverOptions = _OPTIONS,
+                   xa_goal: jax.Array | None = None) -> None:
+    """Compile (or load) the program of :func:`compile_solver` for ``problem`` and ``options``
+    (one goal, a start point shaped as :func:`initial_guess`'s) without running it, so that a
+    later :func:`compile_solver` or :func:`solve` in this process starts at once; meant for a
+    background thread while the start point is computed."""
+    ensure_x64()
+    xa_goal = check_goal(params, problem) if xa_goal is None else xa_goal
+    n = problem.n_intervals + 1
+    shapes = tuple(np.zeros((n, k)) for k in (6, 12, 18))  # (efforts, nodes, xp_nodes)
+    _solve_jit.prepare(params, problem.structure(), options, jnp.asarray(xa_goal, jnp.float64), shapes)

@@ -15,7 +15,10 @@ from ctjax.params import Params
 from ctjax.program_store import stored
 from ctjax.simulation import STATUS_NAMES, STATUS_OK, rollout_adaptive
 
-__all__ = ["segment_trajectory", "verify"]
+__all__ = ["segment_trajectory", "verify", "prepare_checks"]
+
+# The re-simulation's default tolerances (relative, absolute) of :func:`verify`.
+RTOL, ATOL = 1e-10, 1e-12
 
 
 def _segments_dense(params, problem, efforts, nodes, home, dynamics):
@@ -51,9 +54,7 @@ def segment_trajectory(params: Params, problem: TrajOptProblem, efforts, nodes, 
 
     ``efforts`` (N+1, 6), ``nodes`` (N+1, 12).  Returns numpy ``(t (N·m + 1,),
     X (N·m + 1, 12), q (N·m + 1, 24))`` at every RK4 step (``q``: each step's loop closure)."""
-    home = home_configuration(params, problem.b_start, check=False)[:18]
-    xp0, X, XP = _segments_dense_jit(params, problem.structure(), jnp.asarray(efforts, jnp.float64),
-                                     jnp.asarray(nodes, jnp.float64), home, dynamics)
+    xp0, X, XP = _segments_dense_jit(*_dense_args(params, problem, efforts, nodes, dynamics))
     X = np.concatenate([np.asarray(nodes, float)[:1], np.asarray(X).reshape(-1, 12)])
     XP = np.concatenate([np.asarray(xp0)[None], np.asarray(XP).reshape(-1, 18)])
     t = np.linspace(0.0, problem.T, X.shape[0])
@@ -61,7 +62,7 @@ def segment_trajectory(params: Params, problem: TrajOptProblem, efforts, nodes, 
 
 
 def verify(params: Params, problem: TrajOptProblem, efforts, xa_goal, pose_goal,
-           rtol: float = 1e-10, atol: float = 1e-12) -> dict:
+           rtol: float = RTOL, atol: float = ATOL) -> dict:
     """Re-simulate the efforts from the start (single shooting) with the simulator's
     adaptive Dormand–Prince 5(4) integrator (:func:`ctjax.simulation.rollout_adaptive`,
     tolerances ``rtol``, ``atol``), independent of the optimiser's fixed-step RK4, and
@@ -74,13 +75,7 @@ def verify(params: Params, problem: TrajOptProblem, efforts, xa_goal, pose_goal,
     amplifies the RK4 model's discretisation error over the horizon; the errors say how
     far the optimiser's discrete model is from the continuous dynamics.
     """
-    # the inputs are built on the host (eager jax.numpy would compile a program per operation)
-    x0 = start_state(params, problem)
-    xp0 = np.asarray(home_configuration(params, problem.b_start, check=False))[:18]
-    t_nodes = np.linspace(0.0, problem.T, problem.n_intervals + 1)
-    t_out = np.linspace(0.0, problem.T, problem.n_intervals * problem.steps_per_interval + 1)
-    res = _adaptive_jit(params, x0, jnp.asarray(xp0), jnp.asarray(t_nodes), jnp.asarray(efforts, jnp.float64),
-                        jnp.asarray(t_out), rtol, atol)
+    res = _adaptive_jit(*_verify_args(params, problem, efforts, rtol, atol))
     X = np.asarray(res.x)
     xf = X[-1]
     q_end = np.concatenate([np.asarray(res.xp)[-1], xf[:6]])  # the integrator's closed loop at T
@@ -97,3 +92,29 @@ def verify(params: Params, problem: TrajOptProblem, efforts, xa_goal, pose_goal,
 
 _adaptive_jit = stored(lambda p, x0, xp0, tt, tu, to, rtol, atol: rollout_adaptive(
     p, x0, xp0, tt, tu, to, rtol=rtol, atol=atol, cond_max=None), name="verify_adaptive", static_argnums=(6, 7))
+
+
+# The programs' arguments, built on the host (eager jax.numpy would compile a program per
+# operation), the same way for a call and for :func:`prepare_checks`.
+def _dense_args(params, problem, efforts, nodes, dynamics):
+    home = np.asarray(home_configuration(params, problem.b_start, check=False))[:18]
+    return (params, problem.structure(), jnp.asarray(efforts, jnp.float64), jnp.asarray(nodes, jnp.float64),
+            jnp.asarray(home), dynamics)
+
+
+def _verify_args(params, problem, efforts, rtol, atol):
+    x0 = start_state(params, problem)
+    xp0 = np.asarray(home_configuration(params, problem.b_start, check=False))[:18]
+    t_nodes = np.linspace(0.0, problem.T, problem.n_intervals + 1)
+    t_out = np.linspace(0.0, problem.T, problem.n_intervals * problem.steps_per_interval + 1)
+    return (params, x0, jnp.asarray(xp0), jnp.asarray(t_nodes), jnp.asarray(efforts, jnp.float64),
+            jnp.asarray(t_out), rtol, atol)
+
+
+def prepare_checks(params: Params, problem: TrajOptProblem, dynamics: str = "fast") -> None:
+    """Compile (or load) the programs of :func:`segment_trajectory` and :func:`verify` (default
+    tolerances) for ``problem`` without running them, so that both answer at once after a
+    solve; meant for a background thread while the solver compiles and runs."""
+    n = problem.n_intervals + 1
+    _segments_dense_jit.prepare(*_dense_args(params, problem, np.zeros((n, 6)), np.zeros((n, 12)), dynamics))
+    _adaptive_jit.prepare(*_verify_args(params, problem, np.zeros((n, 6)), RTOL, ATOL))
