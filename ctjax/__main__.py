@@ -1,5 +1,5 @@
 """``python -m ctjax`` runs the command line."""
 
-from ctjax.cli import main
+from ctjax.cli import entry
 
-raise SystemExit(main())
+entry()

@@ -8,14 +8,13 @@
   from the on-disk cache (:func:`ctjax.configure`).  It listens to JAX's own compile log
   (``jax_log_compiles``) and monitoring events; nothing is printed for programs that load
   from the cache or compile quickly.
-* With ``CTJAX_TIMINGS=1`` in the environment, :func:`compile_notices` prints at exit how the
+* With ``CTJAX_TIMINGS=1`` in the environment, :func:`compile_notices` prints at its end how the
   process's time went to JAX: tracing, lowering, XLA compiles, cache loads.  The command-line
   latency benchmark (``benchmarks/cli_latency.py``) reads that line.
 """
 
 from __future__ import annotations
 
-import atexit
 import contextlib
 import logging
 import os
@@ -180,12 +179,12 @@ def compile_notices(who: str, *, enabled: bool = True) -> Iterator[None]:
     jax.monitoring.register_event_duration_secs_listener(watch.duration)
     thread = threading.Thread(target=watch.watch, name="ctjax-compile-notices", daemon=True)
     thread.start()
-    if os.environ.get("CTJAX_TIMINGS", "") not in ("", "0"):
-        atexit.register(lambda: sys.stderr.write(watch.summary() + "\n"))
     try:
         yield
     finally:
         watch.stop.set()
+        if os.environ.get("CTJAX_TIMINGS", "") not in ("", "0"):
+            sys.stderr.write(watch.summary() + "\n")
         jax.config.update("jax_log_compiles", old_log)
         for lg, (level, prop) in zip(loggers, saved, strict=True):
             lg.removeHandler(watch)

@@ -20,6 +20,7 @@ import re
 import signal
 import sys
 import warnings
+from typing import NoReturn
 
 from ctjax import console, runtime
 from ctjax._version import __version__
@@ -137,5 +138,17 @@ def main(argv: list[str] | None = None) -> int:
             signal.signal(sig, handler)
 
 
+def entry() -> NoReturn:
+    """The ``ctjax`` command (and ``python -m ctjax``): :func:`main`, then the process ends at
+    once.  Its outputs are complete when :func:`main` returns; the interpreter's own teardown
+    (every module, and XLA freeing each loaded program) would add about a second to a command
+    that loaded large programs, and a background compile left by an error need not finish."""
+    code = main()
+    for stream in (sys.stdout, sys.stderr):
+        with contextlib.suppress(Exception):  # a closed pipe: nothing more to say
+            stream.flush()
+    os._exit(code)
+
+
 if __name__ == "__main__":
-    raise SystemExit(main())
+    entry()
