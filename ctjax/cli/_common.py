@@ -182,8 +182,9 @@ class Background:
     """``fn(*args)`` running in a thread: a command compiles the programs it needs later
     (``Stored.prepare``) while it works on something else.  :meth:`wait` joins it; a failure
     there is dropped, since the later call compiles for itself and reports.  The thread is
-    not a daemon: a process that ends early (an error, Ctrl-C) waits for it to finish its
-    compile, as interpreter shutdown under a running XLA compile is not safe."""
+    not a daemon (interpreter shutdown under a running XLA compile is not safe); the command
+    ends its process with ``os._exit`` (:func:`ctjax.cli.entry`), so an error or Ctrl-C does
+    not wait for the compile to finish."""
 
     def __init__(self, fn, *args):
         self._thread = threading.Thread(target=self._run, args=(fn, *args), name="ctjax-prepare")
