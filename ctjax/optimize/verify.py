@@ -98,8 +98,8 @@ _adaptive_jit = stored(lambda p, x0, xp0, tt, tu, to, rtol, atol: rollout_adapti
 # operation), the same way for a call and for :func:`prepare_checks`.
 def _dense_args(params, problem, efforts, nodes, dynamics):
     home = np.asarray(home_configuration(params, problem.b_start, check=False))[:18]
-    return (params, problem.structure(), jnp.asarray(efforts, jnp.float64), jnp.asarray(nodes, jnp.float64),
-            jnp.asarray(home), dynamics)
+    return (params, problem.structure(), np.asarray(efforts, np.float64), np.asarray(nodes, np.float64),
+            home, dynamics)
 
 
 def _verify_args(params, problem, efforts, rtol, atol):
@@ -107,8 +107,7 @@ def _verify_args(params, problem, efforts, rtol, atol):
     xp0 = np.asarray(home_configuration(params, problem.b_start, check=False))[:18]
     t_nodes = np.linspace(0.0, problem.T, problem.n_intervals + 1)
     t_out = np.linspace(0.0, problem.T, problem.n_intervals * problem.steps_per_interval + 1)
-    return (params, x0, jnp.asarray(xp0), jnp.asarray(t_nodes), jnp.asarray(efforts, jnp.float64),
-            jnp.asarray(t_out), rtol, atol)
+    return (params, x0, xp0, t_nodes, np.asarray(efforts, np.float64), t_out, rtol, atol)
 
 
 def prepare_checks(params: Params, problem: TrajOptProblem, dynamics: str = "fast") -> None:
