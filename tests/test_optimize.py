@@ -72,6 +72,35 @@ def test_jax_solution_feasible(jax_solution, params, goal):
     assert np.abs(np.asarray(r.continuity)).max() <= FEASIBLE
 
 
+# two programs of the same RK4 step (one-step loop against the unrolled step) on O(1) states
+DENSE_ROUND_OFF = 1e-12
+
+
+def test_dense_motion_steps_each_segment_from_its_node(params, jax_solution):
+    """``segment_trajectory`` (the motion written to ``motion.csv``): every RK4 state of each
+    segment integrated from its node, as separate calls of ``fast.rk4_step`` give them, with
+    each state's loop closure; at two steps per interval, so that the steps are chained."""
+    from ctjax import fast
+    from ctjax.optimize import segment_trajectory
+    from ctjax.optimize.transcription import substep_efforts
+
+    problem = dataclasses.replace(SMALL, dt=SMALL.dt / 2)
+    m = problem.steps_per_interval
+    U, nodes = np.asarray(jax_solution.efforts), np.asarray(jax_solution.nodes)
+    t, X, q = segment_trajectory(params, problem, U, nodes)
+    assert m == 2 and X.shape == (problem.n_intervals * m + 1, 12) and q.shape == (X.shape[0], 24)
+    np.testing.assert_allclose(t, np.arange(X.shape[0]) * problem.dt, rtol=0, atol=1e-15)
+    np.testing.assert_array_equal(X[0], nodes[0])
+    for k in range(problem.n_intervals):
+        x, xp = nodes[k], q[max(k * m, 0), :18]  # any nearby guess: the closure's root is unique
+        for j in range(m):
+            x, xp, ok = fast.rk4_step(params, x, xp, *substep_efforts(U[k], U[k + 1], j, m), problem.dt)
+            assert bool(ok)
+            np.testing.assert_allclose(X[k * m + j + 1], x, rtol=0, atol=DENSE_ROUND_OFF)
+            np.testing.assert_allclose(q[k * m + j + 1, :18], xp, rtol=0, atol=DENSE_ROUND_OFF)
+            np.testing.assert_array_equal(q[k * m + j + 1, 18:], X[k * m + j + 1, :6])
+
+
 def test_same_optimum_as_ipopt(jax_solution, params, goal, init):
     """ctjax's solver and IPOPT on the same discretised problem: same cost, both feasible."""
     from ctjax.ipopt_baseline import IpoptBaseline

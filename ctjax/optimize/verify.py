@@ -24,7 +24,11 @@ RTOL, ATOL = 1e-10, 1e-12
 def _segments_dense(params, problem, efforts, nodes, home, dynamics):
     """The loop closure at every node (warm-started node to node from ``home`` (18,); a failed
     node keeps the last good guess) and every RK4 state of each segment integrated from its
-    node: ``(xp of node 0 (18,), X (N, m, 12), XP (N, m, 18))``, ``XP`` each step's projection."""
+    node: ``(xp of node 0 (18,), X (N, m, 12), XP (N, m, 18))``, ``XP`` each step's projection.
+
+    The segments are the rows of one batch, stepped ``m`` times by the backend's
+    ``rk4_interval_batch`` of one step (a loop of slope evaluations: one copy of the dynamics
+    in the program, the states of ``rk4_step`` to round-off)."""
     be = backend(dynamics)
     m = problem.steps_per_interval
 
@@ -34,15 +38,13 @@ def _segments_dense(params, problem, efforts, nodes, home, dynamics):
 
     _, xp_nodes = jax.lax.scan(close, home, nodes[:, :6])
 
-    def one(x, xp, a, b):
-        def step(c, j):
-            x, xp, _ = be.rk4_step(params, *c, *substep_efforts(a, b, j, m), problem.dt)
-            return (x, xp), (x, xp)
+    def step(c, j):
+        ua, ub = substep_efforts(efforts[:-1], efforts[1:], j, m)
+        x, xp, _ = be.rk4_interval_batch(params, *c, ua, ub, problem.dt, 1)
+        return (x, xp), (x, xp)
 
-        return jax.lax.scan(step, (x, xp), jnp.arange(m))[1]
-
-    X, XP = jax.vmap(one)(nodes[:-1], xp_nodes[:-1], efforts[:-1], efforts[1:])
-    return xp_nodes[0], X, XP
+    X, XP = jax.lax.scan(step, (nodes[:-1], xp_nodes[:-1]), jnp.arange(m))[1]
+    return xp_nodes[0], jnp.swapaxes(X, 0, 1), jnp.swapaxes(XP, 0, 1)
 
 
 _segments_dense_jit = stored(_segments_dense, name="segments_dense", static_argnums=(1, 5))
