@@ -226,17 +226,15 @@ class Stored:
             return self._jit(*args)
         return call(leaves)
 
-    def prepare(self, *args, lowered: Callable[[], None] | None = None) -> None:
+    def prepare(self, *args) -> None:
         """Compile (or load from the caches) the program for these arguments without running
         it: a later call with arguments of the same shapes runs at once.  Safe in a
-        background thread while this process works on something else.  ``lowered`` is
-        called once the program is traced and lowered, before XLA compiles it: from there on
-        this thread no longer holds Python's interpreter lock, so other tracing can start."""
+        background thread while this process works on something else."""
         call, leaves = self.entry(*args)
-        low = self._jit.lower(*args) if call is None else call.jitted.lower(*leaves)
-        if lowered is not None:
-            lowered()
-        low.compile()
+        if call is None:
+            self._jit.lower(*args).compile()
+        else:
+            call.jitted.lower(*leaves).compile()
 
     def aot(self, *args) -> tuple[Callable, float, float, float]:
         """Compile ahead of time for these arguments: ``(run, trace_s, lower_s, xla_s)``, where

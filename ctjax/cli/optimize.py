@@ -28,7 +28,6 @@ are the deprecated spellings of --orientation and --horizon.)
 from __future__ import annotations
 
 import argparse
-import threading
 import time
 from pathlib import Path
 
@@ -118,18 +117,15 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="output folder (created)")
 
 
-def _solve_jax(params, problem, xa_goal, args, traced):
+def _solve_jax(params, problem, xa_goal, args):
     from ctjax.optimize import compile_solver, initial_guess, prepare_solver
 
     opts = SolverOptions(progress=not args.quiet, dynamics=args.dynamics, hessian=args.hessian,
                          **({} if args.max_iter is None else {"max_iter": args.max_iter}))
     t0 = time.perf_counter()
-    # the solver's program is traced and compiled beside the start point; ``traced`` tells
-    # the outputs' preparation when it may start tracing (one thread traces at a time)
-    ready = Background(lambda: prepare_solver(params, problem, opts, xa_goal, lowered=traced.set))
+    ready = Background(prepare_solver, params, problem, opts, xa_goal)  # beside the start point
     init = initial_guess(params, problem, xa_goal, dynamics=opts.dynamics)
     ready.wait()
-    traced.set()
     solver = compile_solver(params, problem, opts, xa_goal, init)
     compile_s = time.perf_counter() - t0
     t0 = time.perf_counter()
@@ -144,7 +140,7 @@ def _solve_jax(params, problem, xa_goal, args, traced):
                 history=hist)
 
 
-def _solve_ipopt(params, problem, xa_goal, args, traced):
+def _solve_ipopt(params, problem, xa_goal, args):
     from ctjax.ipopt_baseline import IpoptBaseline
 
     kw = {} if args.max_iter is None else {"max_iter": args.max_iter}
@@ -158,14 +154,11 @@ def _solve_ipopt(params, problem, xa_goal, args, traced):
                 status=r.status)
 
 
-def _prepare_outputs(params, problem, dynamics, traced: threading.Event) -> None:
+def _prepare_outputs(params, problem, dynamics) -> None:
     """What the outputs need after the solve, made ready while it runs: the plotting module
-    (matplotlib's import), then, once the solver's program is traced (``traced``; tracing
-    holds Python's interpreter lock, so two threads tracing at once take as long as one
-    after the other), the dense motion's and the re-simulation's programs."""
+    (matplotlib's import), the dense motion's and the re-simulation's programs."""
     import ctjax.plots.optimisation  # noqa: F401
 
-    traced.wait()
     prepare_checks(params, problem, dynamics)
 
 
@@ -212,14 +205,8 @@ def run(args: argparse.Namespace) -> int:
     out = args.output
     out.mkdir(parents=True, exist_ok=True)
     solver = _solve_jax if args.method == "jax" else _solve_ipopt
-    traced = threading.Event()
-    outputs = Background(_prepare_outputs, params, problem, args.dynamics, traced)  # while the solver works
-    try:
-        if args.method != "jax":
-            traced.set()  # no program of ctjax's to trace first
-        r = solver(params, problem, xa_goal, args, traced)
-    finally:
-        traced.set()  # never leave the preparation waiting
+    outputs = Background(_prepare_outputs, params, problem, args.dynamics)  # while the solver works
+    r = solver(params, problem, xa_goal, args)
     outputs.wait()
     from ctjax.plots.optimisation import plot_convergence, plot_efforts, plot_motion
 

@@ -457,15 +457,13 @@ def compile_solver(params: Params, problem: TrajOptProblem = _PROBLEM,
 
 
 def prepare_solver(params: Params, problem: TrajOptProblem = _PROBLEM, options: SolverOptions = _OPTIONS,
-                   xa_goal: jax.Array | None = None, lowered=None) -> None:
+                   xa_goal: jax.Array | None = None) -> None:
     """Compile (or load) the program of :func:`compile_solver` for ``problem`` and ``options``
     (one goal, a start point shaped as :func:`initial_guess`'s) without running it, so that a
     later :func:`compile_solver` or :func:`solve` in this process starts at once; meant for a
-    background thread while the start point is computed.  ``lowered()``, if given, is called
-    when the program is traced and lowered, before XLA compiles it (``Stored.prepare``)."""
+    background thread while the start point is computed."""
     ensure_x64()
     xa_goal = check_goal(params, problem) if xa_goal is None else xa_goal
     n = problem.n_intervals + 1
     shapes = tuple(np.zeros((n, k)) for k in (6, 12, 18))  # (efforts, nodes, xp_nodes)
-    _solve_jit.prepare(params, problem.structure(), options, jnp.asarray(xa_goal, jnp.float64), shapes,
-                       lowered=lowered)
+    _solve_jit.prepare(params, problem.structure(), options, jnp.asarray(xa_goal, jnp.float64), shapes)
