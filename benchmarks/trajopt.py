@@ -109,6 +109,10 @@ def main(argv=None):
     ap.add_argument("--jax-max-iter", type=int, default=None, help="ctjax trial-point limit")
     ap.add_argument("--jax-hessian", default="gauss-newton", choices=("exact", "gauss-newton"),
                     help="ctjax's Hessian (SolverOptions.hessian)")
+    ap.add_argument("--jax-exact-after", type=int, default=0,
+                    help="with an exact Hessian, Gauss-Newton trial points before Newton (SolverOptions.exact_after)")
+    ap.add_argument("--jax-batch-hessian", default=None, choices=("exact", "gauss-newton"),
+                    help="the batch part's Hessian (default: --jax-hessian's)")
     ap.add_argument("--progress", action="store_true", help="print each solver's iterations")
     ap.add_argument("--baselines", default="casadi,jax",
                     help="comma-separated: casadi (ipopt_casadi), jax (ipopt_jax); '' for none")
@@ -139,7 +143,7 @@ def main(argv=None):
         ap.error(f"--baselines: unknown {sorted(bad)}")
     params = ctjax.Params.paper()
     problem = SMALL if args.quick else TrajOptProblem()
-    opts = SolverOptions(progress=args.progress, hessian=args.jax_hessian,
+    opts = SolverOptions(progress=args.progress, hessian=args.jax_hessian, exact_after=args.jax_exact_after,
                          **({} if args.jax_max_iter is None else {"max_iter": args.jax_max_iter}))
     print(f"machine: {platform.processor() or platform.machine()}, {os.cpu_count()} cores, "
           f"jax {jax.__version__} on {jax.devices()[0].platform}")
@@ -238,8 +242,9 @@ def main(argv=None):
         inits = [tuple(np.asarray(v) for v in initial_guess(params, problem, jnp.asarray(g)))
                  for g in goals]
         stacked = tuple(jnp.asarray(np.stack([i[j] for i in inits])) for j in range(3))
-        bopts = (opts if args.jax_batch_max_iter is None
-                 else dataclasses.replace(opts, max_iter=args.jax_batch_max_iter))
+        bopts = dataclasses.replace(opts, hessian=args.jax_batch_hessian or opts.hessian,
+                                    **({} if args.jax_batch_max_iter is None
+                                       else {"max_iter": args.jax_batch_max_iter}))
         bsolver = compile_solver(params, problem, bopts, jnp.asarray(goals), stacked, batched=True)
         b_compile = bsolver.compile_s
         t0 = time.perf_counter()
@@ -263,7 +268,8 @@ def main(argv=None):
             print(f"ipopt_jax one at a time ({k_ip} solves): {np.sum(ip_times):.2f} s = "
                   f"{np.mean(ip_times):.3f} s/goal, solved {sum(ip_ok)}/{k_ip}; max relative "
                   f"cost difference {rel_b.max():.2e}")
-        result["batch"] = dict(goals=len(goals), jax_compile_s=b_compile, jax_solve_s=b_solve,
+        result["batch"] = dict(goals=len(goals), jax_hessian=bopts.hessian, jax_exact_after=bopts.exact_after,
+                               jax_max_iter=bopts.max_iter, jax_compile_s=b_compile, jax_solve_s=b_solve,
                                jax_per_goal_s=b_solve / len(goals),
                                jax_converged=int(np.asarray(rb.converged).sum()),
                                ipopt="ipopt_jax", ipopt_solves=k_ip,

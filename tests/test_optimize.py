@@ -17,7 +17,7 @@ import json
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from trajopt_small import BASELINE_SAME_COST, FEASIBLE, OPTS, OPTS_EXACT, SAME_OPTIMUM, SMALL
+from trajopt_small import BASELINE_SAME_COST, EXACT_AFTER, FEASIBLE, OPTS, OPTS_EXACT, SAME_OPTIMUM, SMALL
 
 from ctjax.optimize import (
     TrajOptError,
@@ -226,6 +226,16 @@ def test_exact_hessian_reaches_the_same_optimum_sooner(params, goal, init, jax_s
     rel = abs(float(r.cost) - float(jax_solution.cost)) / float(jax_solution.cost)
     assert rel < SAME_OPTIMUM, (float(r.cost), float(jax_solution.cost))
     assert int(r.evaluations) < int(jax_solution.evaluations)
+    # exact_after: Newton waits for trial EXACT_AFTER although the violation fell below
+    # exact_below sooner; until then the trial points are the Gauss–Newton solve's (to the
+    # round-off of another program), and within a few trials after it they are not
+    cols = lambda h: np.stack([np.asarray(h.cost), np.asarray(h.violation)], axis=1)  # noqa: E731
+    exact, gn = cols(r.history), cols(jax_solution.history)
+    assert np.nonzero(gn[:, 1] <= OPTS_EXACT.exact_below)[0][0] < EXACT_AFTER  # a real delay
+    n = EXACT_AFTER + 1  # trial points 0 … EXACT_AFTER come from Gauss–Newton steps
+    np.testing.assert_allclose(exact[:n], gn[:n], rtol=1e-9, atol=1e-14)
+    v_exact, v_gn = exact[n:n + 3, 1], gn[n:n + 3, 1]
+    assert np.nanmax(np.abs(v_exact - v_gn) / v_gn) > 0.1, (v_exact, v_gn)  # Newton's steps now
 
 
 def dataclass_goal(params, shift, angles):
@@ -276,3 +286,11 @@ def test_summary_keys_documented():
     for key in ("cost", "max_violation", "iterations", "compile_s", "solve_s", "method"):
         assert f'"{key}"' in src
     json.dumps({})  # json is what writes it
+
+
+@pytest.mark.parametrize("bad", [-1, 1.5, True, "3"])
+def test_solver_options_reject_a_bad_exact_after(bad):
+    from ctjax.optimize import SolverOptions
+
+    with pytest.raises(ValueError, match="exact_after"):
+        SolverOptions(hessian="exact", exact_after=bad)

@@ -13,7 +13,9 @@ SMALL = TrajOptProblem(T=0.15, n_intervals=3, dt=0.05, goal_shift=(0.01, 0.005, 
 # Gauss–Newton (the default): the zero start takes ≈ 54 trial points, the ID start ≈ 58;
 # with the exact Hessian near the solution, ≈ 14 and ≈ 16
 OPTS = SolverOptions(max_iter=100)
-OPTS_EXACT = SolverOptions(max_iter=60, hessian="exact")
+# Newton from trial EXACT_AFTER on (the first steps Gauss–Newton's, as in a batch)
+EXACT_AFTER = 16
+OPTS_EXACT = SolverOptions(max_iter=60, hessian="exact", exact_after=EXACT_AFTER)
 
 SAME_OPTIMUM = 1e-3     # relative cost difference accepted as the same optimum (both feasible)
 FEASIBLE = 1e-6         # goal pose / final velocity / continuity tolerance of a feasible answer

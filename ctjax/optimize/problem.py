@@ -122,7 +122,12 @@ class SolverOptions:
     with an inertia correction: the test problem in 14–16 trial points, but each Newton
     step costs a reverse-mode pass through the rollouts, 30–100 s on the full problem,
     whose inverse-dynamics start is already below ``exact_below``, so that Newton starts
-    with poor multipliers and takes a long detour).
+    with poor multipliers and takes a long detour).  ``exact_after``: with ``"exact"``,
+    the number of trial points that use Gauss–Newton before Newton may start.  In
+    :func:`solve_batch` the exact Hessian is computed for the whole batch or not at all (a
+    branch per goal would compute both under ``vmap``): it is computed once some goal's
+    violation is below ``exact_below`` and the trial count has reached ``exact_after``, so a
+    batch pays for Newton steps only after its ``exact_after`` cheap ones.
     """
 
     max_iter: int = 150
@@ -134,6 +139,7 @@ class SolverOptions:
     dynamics: str = "fast"
     hessian: str = "gauss-newton"
     exact_below: float = 1e-3
+    exact_after: int = 0
 
     def __post_init__(self):
         if self.dynamics not in BACKENDS:
@@ -142,6 +148,9 @@ class SolverOptions:
             raise ValueError(f"SolverOptions.hessian must be one of {HESSIANS}, got {self.hessian!r}")
         if not self.exact_below >= 0:
             raise ValueError(f"SolverOptions.exact_below must be >= 0, got {self.exact_below}")
+        if not (isinstance(self.exact_after, int) and not isinstance(self.exact_after, bool)
+                and self.exact_after >= 0):
+            raise ValueError(f"SolverOptions.exact_after must be an int >= 0, got {self.exact_after!r}")
 
 
 class History(NamedTuple):

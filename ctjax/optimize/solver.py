@@ -237,15 +237,21 @@ def _newton_hessian(params, problem, opts: SolverOptions, su: _Setup, s: _State,
 
 
 def _at_accepted(params, problem, opts: SolverOptions, su: _Setup, s: _State, z_try, c_t, C, Jac,
-                 grad, hess, g, viol_t):
+                 grad, hess, g, viol_t, axis):
     """At the accepted trial point (continuity ``c_t``, its Jacobian ``C`` and the segment
-    Jacobians ``Jac``), solve the KKT system for the next step."""
+    Jacobians ``Jac``), solve the KKT system for the next step.  ``axis``: the batch's
+    ``vmap`` axis name (None for one goal)."""
     act = _working_set(g, s.mu)
     if opts.hessian == "exact":
-        # Newton once the violation is small; Gauss–Newton (the cost's Hessian) before
+        # Newton once the violation is small (and past exact_after trials); Gauss–Newton
+        # (the cost's Hessian) before.  In a batch the branch is taken for all goals or
+        # none: its predicate reduced over the batch stays a branch under vmap, where a
+        # per-goal one would compute the curvature for every goal at every trial.
+        use = (viol_t <= opts.exact_below) & (s.k >= opts.exact_after)
+        any_use = use if axis is None else jax.lax.pmax(use.astype(jnp.int32), axis) > 0
         newton = functools.partial(_newton_hessian, params, problem, opts, su, s, z_try, C, Jac,
                                    grad, hess)
-        hess = jax.lax.cond(viol_t <= opts.exact_below, newton, lambda: hess)
+        hess = jax.lax.cond(any_use, lambda: jnp.where(use, newton(), hess), lambda: hess)
     lm_first = _LM_FIRST * su.h_scale
     damp = jnp.where(s.damp <= lm_first * 1.0001, 0.0, s.damp / 10)  # trust again
     dz_new, lam_new, nu_new = _kkt_step(su, opts, hess, damp, C, grad, c_t, act, g)
@@ -280,7 +286,7 @@ def _record(opts: SolverOptions, su: _Setup, s: _State, z, f, viol, stat, step) 
                    h.alpha.at[i].set(s.alpha), h.merit.at[i].set(f))
 
 
-def _trial(params, problem, opts: SolverOptions, su: _Setup, s: _State) -> _State:
+def _trial(params, problem, opts: SolverOptions, su: _Setup, s: _State, axis=None) -> _State:
     """One pass of the loop: roll the segments out at the trial point ``z + α dz``,
     accept or reject it by the filter, and from the accepted point solve for the next
     step (under ``vmap`` both branches run)."""
@@ -303,7 +309,7 @@ def _trial(params, problem, opts: SolverOptions, su: _Setup, s: _State) -> _Stat
 
     def accepted():
         return _at_accepted(params, problem, opts, su, s, z_try, c_t, C_t, Jac_t, grad_t, hess_t, g_t,
-                            viol_t)
+                            viol_t, axis)
 
     C, mu, dz, lam, gdz, viol, stat, small, W, damp, g, act = jax.lax.cond(
         accept, accepted, lambda: _at_rejected(opts, su, s))
@@ -326,22 +332,32 @@ def _result(problem, su: _Setup, s: _State) -> TrajOptResult:
         s.c.reshape(n, 12), s.n_acc, s.k, s.done, s.ok, s.lam.reshape(n, 12), s.hist)
 
 
-def _solve_core(params, problem, opts, xa_goal, init):
+def _solve_goal(params, problem, opts, xa_goal, init, axis):
     """One goal; ``init = (efforts (N+1, 6), nodes (N+1, 12), xp_nodes (N+1, 18))``: the
     SQP loop (:func:`_trial`) from :func:`_initial_state` until converged or
-    ``opts.max_iter`` trials."""
+    ``opts.max_iter`` trials.  ``axis``: the ``vmap`` axis name of a batch of goals, or None."""
     su = _setup(params, problem, xa_goal)
     s = jax.lax.while_loop(lambda s: (~s.done) & (s.k < opts.max_iter),
-                           functools.partial(_trial, params, problem, opts, su),
+                           functools.partial(_trial, params, problem, opts, su, axis=axis),
                            _initial_state(problem, opts, su, init))
     return _result(problem, su, s)
+
+
+def _solve_core(params, problem, opts, xa_goal, init):
+    """One goal (:func:`_solve_goal`)."""
+    return _solve_goal(params, problem, opts, xa_goal, init, None)
+
+
+def _solve_batch_core(params, problem, opts, xa_goals, inits):
+    """:func:`_solve_goal` ``vmap``-ed over goals (``xa_goals`` (B, 6), ``inits`` batched)."""
+    one = lambda g, i: _solve_goal(params, problem, opts, g, i, "goals")  # noqa: E731
+    return jax.vmap(one, axis_name="goals")(xa_goals, inits)
 
 
 _PROBLEM, _OPTIONS = TrajOptProblem(), SolverOptions()  # the defaults (frozen)
 # jit-compiled, the traced programs kept on disk (ctjax/program_store.py)
 _solve_jit = stored(_solve_core, name="solver", static_argnums=(1, 2))
-_solve_batch_jit = stored(jax.vmap(_solve_core, in_axes=(None, None, None, 0, 0)), name="solver_batch",
-                          static_argnums=(1, 2))
+_solve_batch_jit = stored(_solve_batch_core, name="solver_batch", static_argnums=(1, 2))
 
 
 def _default_init(params, problem, xa_goal, dynamics, batched):
