@@ -392,7 +392,13 @@ def solve_batch(params: Params, problem: TrajOptProblem, xa_goals: jax.Array,
                 opts: SolverOptions = _OPTIONS, init=None) -> TrajOptResult:
     """Solve for a batch of goals ``xa_goals`` (B, 6) at once (``vmap`` of :func:`solve`);
     every field of the result has a leading batch axis.  One goal's failure does not
-    spoil the others (check ``converged`` per item)."""
+    spoil the others (check ``converged`` per item).
+
+    The loop runs until its slowest goal stops, and every trial costs every goal a
+    linearisation.  Gauss–Newton's slow tail is what a batch pays for: on the test problem
+    ``SolverOptions(hessian="exact", exact_after=100)`` converged all of 64 goals at 0.77 s
+    per goal, where Gauss–Newton left 8 unconverged after 150 trial points
+    (``docs/optimisation.md``)."""
     ensure_x64()
     xa_goals = jnp.asarray(xa_goals, jnp.float64)
     init = _default_init(params, problem, xa_goals, opts.dynamics, True) if init is None else init
