@@ -111,8 +111,10 @@ def main(argv=None):
                     help="ctjax's Hessian (SolverOptions.hessian)")
     ap.add_argument("--jax-exact-after", type=int, default=0,
                     help="with an exact Hessian, Gauss-Newton trial points before Newton (SolverOptions.exact_after)")
-    ap.add_argument("--jax-batch-hessian", default=None, choices=("exact", "gauss-newton"),
-                    help="the batch part's Hessian (default: --jax-hessian's)")
+    ap.add_argument("--jax-batch-hessian", default="exact", choices=("exact", "gauss-newton"),
+                    help="the batch part's Hessian (default exact, after --jax-batch-exact-after trial points)")
+    ap.add_argument("--jax-batch-exact-after", type=int, default=100,
+                    help="the batch part's Gauss-Newton trial points before Newton (default 100)")
     ap.add_argument("--progress", action="store_true", help="print each solver's iterations")
     ap.add_argument("--baselines", default="casadi,jax",
                     help="comma-separated: casadi (ipopt_casadi), jax (ipopt_jax); '' for none")
@@ -242,7 +244,7 @@ def main(argv=None):
         inits = [tuple(np.asarray(v) for v in initial_guess(params, problem, jnp.asarray(g)))
                  for g in goals]
         stacked = tuple(jnp.asarray(np.stack([i[j] for i in inits])) for j in range(3))
-        bopts = dataclasses.replace(opts, hessian=args.jax_batch_hessian or opts.hessian,
+        bopts = dataclasses.replace(opts, hessian=args.jax_batch_hessian, exact_after=args.jax_batch_exact_after,
                                     **({} if args.jax_batch_max_iter is None
                                        else {"max_iter": args.jax_batch_max_iter}))
         bsolver = compile_solver(params, problem, bopts, jnp.asarray(goals), stacked, batched=True)
