@@ -108,7 +108,7 @@ def main(argv=None):
                     help="IPOPT solves of the batch part actually run (default: all)")
     ap.add_argument("--jax-max-iter", type=int, default=None, help="ctjax trial-point limit")
     ap.add_argument("--jax-hessian", default="gauss-newton", choices=("exact", "gauss-newton"),
-                    help="ctjax's Hessian (SolverOptions.hessian)")
+                    help="ctjax's Hessian for the single solve (SolverOptions.hessian)")
     ap.add_argument("--jax-exact-after", type=int, default=0,
                     help="with an exact Hessian, Gauss-Newton trial points before Newton (SolverOptions.exact_after)")
     ap.add_argument("--jax-batch-hessian", default="exact", choices=("exact", "gauss-newton"),

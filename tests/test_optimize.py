@@ -92,7 +92,7 @@ def test_dense_motion_steps_each_segment_from_its_node(params, jax_solution):
     np.testing.assert_allclose(t, np.arange(X.shape[0]) * problem.dt, rtol=0, atol=1e-15)
     np.testing.assert_array_equal(X[0], nodes[0])
     for k in range(problem.n_intervals):
-        x, xp = nodes[k], q[max(k * m, 0), :18]  # any nearby guess: the closure's root is unique
+        x, xp = nodes[k], q[k * m, :18]  # any nearby guess: the closure's root is unique
         for j in range(m):
             x, xp, ok = fast.rk4_step(params, x, xp, *substep_efforts(U[k], U[k + 1], j, m), problem.dt)
             assert bool(ok)

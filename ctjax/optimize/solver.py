@@ -395,10 +395,9 @@ def solve_batch(params: Params, problem: TrajOptProblem, xa_goals: jax.Array,
     spoil the others (check ``converged`` per item).
 
     The loop runs until its slowest goal stops, and every trial costs every goal a
-    linearisation.  Gauss–Newton's slow tail is what a batch pays for: on the test problem
-    ``SolverOptions(hessian="exact", exact_after=100)`` converged all of 64 goals at 0.77 s
-    per goal, where Gauss–Newton left 8 unconverged after 150 trial points
-    (``docs/optimisation.md``)."""
+    linearisation, so Gauss–Newton's slow goals hold up the batch: ``SolverOptions(
+    hessian="exact", exact_after=K)`` gives them Newton's steps after ``K`` cheap ones
+    (measurements in ``docs/optimisation.md``)."""
     ensure_x64()
     xa_goals = jnp.asarray(xa_goals, jnp.float64)
     init = _default_init(params, problem, xa_goals, opts.dynamics, True) if init is None else init

@@ -98,15 +98,19 @@ _adaptive_jit = stored(lambda p, x0, xp0, tt, tu, to, rtol, atol: rollout_adapti
 
 # The programs' arguments, built on the host (eager jax.numpy would compile a program per
 # operation), the same way for a call and for :func:`prepare_checks`.
+def _home_xp(params, problem):
+    """The passive coordinates (18,) of the home pose at the start stroke: the warm start of both."""
+    return np.asarray(home_configuration(params, problem.b_start, check=False))[:18]
+
+
 def _dense_args(params, problem, efforts, nodes, dynamics):
-    home = np.asarray(home_configuration(params, problem.b_start, check=False))[:18]
     return (params, problem.structure(), np.asarray(efforts, np.float64), np.asarray(nodes, np.float64),
-            home, dynamics)
+            _home_xp(params, problem), dynamics)
 
 
 def _verify_args(params, problem, efforts, rtol, atol):
     x0 = start_state(params, problem)
-    xp0 = np.asarray(home_configuration(params, problem.b_start, check=False))[:18]
+    xp0 = _home_xp(params, problem)
     t_nodes = np.linspace(0.0, problem.T, problem.n_intervals + 1)
     t_out = np.linspace(0.0, problem.T, problem.n_intervals * problem.steps_per_interval + 1)
     return (params, x0, xp0, t_nodes, np.asarray(efforts, np.float64), t_out, rtol, atol)
