@@ -115,6 +115,9 @@ def main(argv=None):
                     help="the batch part's Hessian (default exact, after --jax-batch-exact-after trial points)")
     ap.add_argument("--jax-batch-exact-after", type=int, default=100,
                     help="the batch part's Gauss-Newton trial points before Newton (default 100)")
+    ap.add_argument("--jax-devices", type=int, default=1,
+                    help="the single solve's segments split over this many CPU devices "
+                         "(SolverOptions.devices; needs --batch 0)")
     ap.add_argument("--progress", action="store_true", help="print each solver's iterations")
     ap.add_argument("--baselines", default="casadi,jax",
                     help="comma-separated: casadi (ipopt_casadi), jax (ipopt_jax); '' for none")
@@ -143,9 +146,18 @@ def main(argv=None):
     bad = set(baselines) - {"casadi", "jax"}
     if bad:
         ap.error(f"--baselines: unknown {sorted(bad)}")
+    if args.jax_devices < 1:
+        ap.error(f"--jax-devices must be >= 1, got {args.jax_devices}")
+    if args.jax_devices > 1:
+        if args.batch:
+            # a batch's LAPACK kernels can deadlock in a process of several CPU devices
+            ap.error("--jax-devices > 1 times the single solve only: add --batch 0 "
+                     "(docs/known-issues.md: batched LAPACK on several devices)")
+        jax.config.update("jax_num_cpu_devices", args.jax_devices)  # before JAX starts its backend
     params = ctjax.Params.paper()
     problem = SMALL if args.quick else TrajOptProblem()
     opts = SolverOptions(progress=args.progress, hessian=args.jax_hessian, exact_after=args.jax_exact_after,
+                         devices=args.jax_devices,
                          **({} if args.jax_max_iter is None else {"max_iter": args.jax_max_iter}))
     print(f"machine: {platform.processor() or platform.machine()}, {os.cpu_count()} cores, "
           f"jax {jax.__version__} on {jax.devices()[0].platform}")
@@ -180,7 +192,8 @@ def main(argv=None):
                           iterations=int(r.iterations), evaluations=int(r.evaluations),
                           setup_s=jax_compile, compile_s=jax_compile, solve_s=jax_solve,
                           s_per_iter=jax_solve / max(int(r.iterations), 1),
-                          converged=bool(r.converged), status="", hessian=opts.hessian)
+                          converged=bool(r.converged), status="", hessian=opts.hessian,
+                          devices=opts.devices)
     partial()
     print(f"ctjax: cost {ref:.10g}, violation {float(r.violation):.2e}, "
           f"{int(r.iterations)} steps, compile {jax_compile:.1f} s, solve {jax_solve:.1f} s",

@@ -13,6 +13,11 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import os
+import subprocess
+import sys
+import textwrap
+from pathlib import Path
 
 import jax.numpy as jnp
 import numpy as np
@@ -39,8 +44,43 @@ def init(small_init):
     return small_init
 
 
+ROOT = Path(__file__).resolve().parents[1]
+
+
 @pytest.fixture(scope="module")
-def compiled(params, goal, init):
+def two_device_subprocess(tmp_path_factory):
+    """The small problem solved with ``SolverOptions(devices=2)`` in a process of two CPU
+    devices (``JAX_NUM_CPU_DEVICES``, read when JAX starts), from the zero-efforts start;
+    started before the module's own compile, so that the two compile side by side."""
+    out = tmp_path_factory.mktemp("two_devices") / "out.npz"
+    script = textwrap.dedent(f"""
+        import dataclasses, sys, warnings
+        sys.path.insert(0, {str(ROOT / "tests")!r})
+        import ctjax
+        ctjax.configure()
+        import jax, numpy as np
+        from trajopt_small import OPTS, SMALL
+        from ctjax.optimize import check_goal, initial_guess, solve
+        warnings.simplefilter("ignore")
+        assert jax.device_count() == 2, jax.devices()
+        p = ctjax.Params.paper()
+        goal = check_goal(p, SMALL)
+        r = solve(p, SMALL, dataclasses.replace(OPTS, devices=2), xa_goal=goal,
+                  init=initial_guess(p, SMALL, goal, "zero"))
+        np.savez({str(out)!r}, efforts=np.asarray(r.efforts), cost=float(r.cost),
+                 violation=float(r.violation), converged=bool(r.converged),
+                 devices=len(r.efforts.sharding.device_set))
+    """)
+    env = dict(os.environ, JAX_NUM_CPU_DEVICES="2", PYTHONPATH=str(ROOT), JAX_PLATFORMS="cpu")
+    proc = subprocess.Popen([sys.executable, "-c", script], env=env, cwd=ROOT,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    yield proc, out
+    if proc.poll() is None:
+        proc.kill()
+
+
+@pytest.fixture(scope="module")
+def compiled(params, goal, init, two_device_subprocess):
     """The small problem's solver, compiled once ahead of time for the module."""
     return compile_solver(params, SMALL, OPTS, goal, init)
 
@@ -236,6 +276,40 @@ def test_exact_hessian_reaches_the_same_optimum_sooner(params, goal, init, jax_s
     np.testing.assert_allclose(exact[:n], gn[:n], rtol=1e-9, atol=1e-14)
     v_exact, v_gn = exact[n:n + 3, 1], gn[n:n + 3, 1]
     assert np.nanmax(np.abs(v_exact - v_gn) / v_gn) > 0.1, (v_exact, v_gn)  # Newton's steps now
+
+
+def test_two_devices_reach_the_one_device_optimum(two_device_subprocess, jax_solution):
+    """``SolverOptions(devices=2)``: the segments split between two devices (each trial's
+    linearisation), the rest replicated; the answer lives on both devices and is the
+    one-device solver's minimiser (another program and another order of the round-off, so
+    the trial points may differ: the optimum agrees to the solver's tolerances)."""
+    proc, out = two_device_subprocess
+    _, err = proc.communicate(timeout=900)
+    assert proc.returncode == 0, err[-3000:]
+    r = np.load(out)
+    assert int(r["devices"]) == 2
+    assert bool(r["converged"]) and float(r["violation"]) <= FEASIBLE
+    ref = float(jax_solution.cost)
+    assert abs(float(r["cost"]) - ref) <= BASELINE_SAME_COST * ref, (float(r["cost"]), ref)
+    peak = float(np.abs(np.asarray(jax_solution.efforts)).max())
+    assert np.abs(np.asarray(jax_solution.efforts) - r["efforts"]).max() <= 1e-4 * peak
+
+
+def test_devices_beyond_the_process_are_refused_before_compiling(params, goal, init):
+    """More devices than the process has, or several for a batch: a ValueError that says
+    how to get them, raised before anything compiles."""
+    from ctjax.optimize import SolverOptions
+
+    two = dataclasses.replace(OPTS, devices=2)
+    with pytest.raises(ValueError, match="jax_num_cpu_devices"):
+        solve(params, SMALL, two, xa_goal=goal, init=init)
+    with pytest.raises(ValueError, match="jax_num_cpu_devices"):
+        compile_solver(params, SMALL, two, goal, init)
+    with pytest.raises(ValueError, match="batch of goals runs on one device"):
+        solve_batch(params, SMALL, jnp.stack([goal, goal]), two)
+    for bad in (0, 1.5, True, "2"):
+        with pytest.raises(ValueError, match="devices"):
+            SolverOptions(devices=bad)
 
 
 def dataclass_goal(params, shift, angles):

@@ -7,7 +7,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ctjax.optimize.transcription import index, segments
+from ctjax.optimize.transcription import index, segments, split_segments
 
 __all__ = ["HESSIAN_FD_STEP", "segment_index", "segments_curvature", "scatter_blocks"]
 
@@ -25,7 +25,7 @@ def segment_index(problem):
                            6 * (k + 1) + np.arange(6)[None, :]], axis=1)
 
 
-def segments_curvature(params, problem, X0, XP0, Ua, Ub, Jac, lam, dynamics):
+def segments_curvature(params, problem, X0, XP0, Ua, Ub, Jac, lam, dynamics, devices: int = 1):
     """``∇²_w(λ_kᵀΦ_k)`` (N, 24, 24), the multiplier-weighted curvature of each segment in
     its inputs ``w_k = (x_k, u_k, u_{k+1})``, by one-sided differences of its gradient.
 
@@ -34,21 +34,24 @@ def segments_curvature(params, problem, X0, XP0, Ua, Ub, Jac, lam, dynamics):
     all segments one batch of ``24 N`` segments.  Why not ``jax.hessian``: it compiles
     for minutes and (measured) disagrees with differences of this same reverse-mode
     gradient in the position columns.  Error: ``O(h |∇³|)`` plus the solves' round-off
-    over ``h``, about 1e-6 relative; symmetrised.
+    over ``h``, about 1e-6 relative; symmetrised.  ``devices``: the ``24 N`` perturbed
+    segments split over that many devices (:func:`~ctjax.optimize.transcription.split_segments`).
     """
     n = X0.shape[0]
     W = jnp.concatenate([X0, Ua, Ub], axis=1)
     hj = HESSIAN_FD_STEP * (1.0 + jnp.abs(W))  # (N, 24)
     Wp = W[None] + jnp.eye(24)[:, None, :] * hj[None]  # (24, N, 24): input j moved in all
     Wp = Wp.reshape(24 * n, 24)
-    lam_r = jnp.tile(lam, (24, 1))
 
-    def lagrangian(Wp):
-        xe = segments(params, problem, Wp[:, :12], jnp.tile(XP0, (24, 1)), Wp[:, 12:18],
-                       Wp[:, 18:], dynamics)[0]
-        return jnp.sum(lam_r * xe)
+    def gradients(Wp, XPp, lam_r):  # row i: the gradient of segment row i's λᵀΦ
+        def lagrangian(Wp):
+            xe = segments(params, problem, Wp[:, :12], XPp, Wp[:, 12:18], Wp[:, 18:], dynamics)[0]
+            return jnp.sum(lam_r * xe)
 
-    gp = jax.grad(lagrangian)(Wp).reshape(24, n, 24)
+        return jax.grad(lagrangian)(Wp)
+
+    gp = split_segments(gradients, devices, Wp, jnp.tile(XP0, (24, 1)),
+                        jnp.tile(lam, (24, 1))).reshape(24, n, 24)
     g0 = jnp.einsum("nij,ni->nj", Jac, lam)
     H = jnp.transpose((gp - g0[None]) / jnp.transpose(hj)[:, :, None], (1, 2, 0))  # [n, i, j]
     return 0.5 * (H + jnp.transpose(H, (0, 2, 1)))

@@ -127,7 +127,11 @@ class SolverOptions:
     :func:`solve_batch` the exact Hessian is computed for the whole batch or not at all (a
     branch per goal would compute both under ``vmap``): it is computed once some goal's
     violation is below ``exact_below`` and the trial count has reached ``exact_after``, so a
-    batch pays for Newton steps only after its ``exact_after`` cheap ones.
+    batch pays for Newton steps only after its ``exact_after`` cheap ones.  ``devices``:
+    split every trial's segment linearisation (and the curvature) over the first
+    ``devices`` JAX devices, each taking a share of the segments (the rest of the step is
+    replicated); it needs that many devices in the process (``jax_num_cpu_devices``,
+    ``docs/optimisation.md``), and :func:`solve_batch` takes only 1.
     """
 
     max_iter: int = 150
@@ -140,6 +144,7 @@ class SolverOptions:
     hessian: str = "gauss-newton"
     exact_below: float = 1e-3
     exact_after: int = 0
+    devices: int = 1
 
     def __post_init__(self):
         if self.dynamics not in BACKENDS:
@@ -151,6 +156,8 @@ class SolverOptions:
         if not (isinstance(self.exact_after, int) and not isinstance(self.exact_after, bool)
                 and self.exact_after >= 0):
             raise ValueError(f"SolverOptions.exact_after must be an int >= 0, got {self.exact_after!r}")
+        if not (isinstance(self.devices, int) and not isinstance(self.devices, bool) and self.devices >= 1):
+            raise ValueError(f"SolverOptions.devices must be an int >= 1, got {self.devices!r}")
 
 
 class History(NamedTuple):

@@ -40,6 +40,7 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 import numpy as np
+from jax.sharding import Mesh, PartitionSpec
 
 from ctjax.optimize.curvature import scatter_blocks, segments_curvature
 from ctjax.optimize.guess import initial_guess
@@ -54,10 +55,12 @@ from ctjax.optimize.problem import (
     start_state,
 )
 from ctjax.optimize.transcription import (
+    SEGMENT_AXIS,
     index,
     limits_matrix,
     linearize,
     node_states,
+    on_first_device,
     unpack,
 )
 from ctjax.params import Params
@@ -151,12 +154,16 @@ def _kkt_step(su: _Setup, opts: SolverOptions, W, damp, C, grad, c, act, g):
     [dz; λ; ν] = −[∇E; c; g_a]`` (the other limit rows read ``ν_i = 0``).
     Returns ``(dz, λ, ν ≥ 0)``."""
     nz, nc, ng = W.shape[0], C.shape[0], su.G.shape[0]
-    Ga = su.G * act[:, None]
-    K = jnp.block([
-        [W + (opts.damping0 * su.h_scale + damp) * jnp.eye(nz), C.T, Ga.T],
-        [C, jnp.zeros((nc, nc + ng))],
-        [Ga, jnp.zeros((ng, nc)), -jnp.diag(1.0 - act)]])
-    sol = jnp.linalg.solve(K, -jnp.concatenate([grad, c, g * act]))
+
+    def solve():
+        Ga = su.G * act[:, None]
+        K = jnp.block([
+            [W + (opts.damping0 * su.h_scale + damp) * jnp.eye(nz), C.T, Ga.T],
+            [C, jnp.zeros((nc, nc + ng))],
+            [Ga, jnp.zeros((ng, nc)), -jnp.diag(1.0 - act)]])
+        return jnp.linalg.solve(K, -jnp.concatenate([grad, c, g * act]))
+
+    sol = on_first_device(solve, opts.devices)
     return sol[:nz], sol[nz:nz + nc], jnp.maximum(0.0, sol[nz + nc:])
 
 
@@ -224,15 +231,15 @@ def _newton_hessian(params, problem, opts: SolverOptions, su: _Setup, s: _State,
     positive definite by δ ZZᵀ, which leaves the QP's multipliers those of the unshifted
     system."""
     nc, n = C.shape[0], problem.n_intervals
-    Uc, Sc, Vc = jnp.linalg.svd(C, full_matrices=True)
+    Uc, Sc, Vc = on_first_device(lambda: jnp.linalg.svd(C, full_matrices=True), opts.devices)
     lam_ls = -Uc @ ((Vc[:nc] @ (grad + su.G.T @ s.mu)) / Sc)
     U, Xi = unpack(problem, z_try)
     X = node_states(problem, su.x_start, su.x_goal, Xi)
     B = segments_curvature(params, problem, X[:-1], s.xp, U[:-1], U[1:], Jac,
-                           lam_ls.reshape(n, 12), opts.dynamics)
+                           lam_ls.reshape(n, 12), opts.dynamics, opts.devices)
     W = hess + scatter_blocks(problem, B)
     Z = Vc[nc:].T
-    lmin = jnp.linalg.eigvalsh(Z.T @ W @ Z)[0]
+    lmin = on_first_device(lambda: jnp.linalg.eigvalsh(Z.T @ W @ Z)[0], opts.devices)
     return W + jnp.maximum(0.0, 1e-6 * su.h_scale - lmin) * (Z @ Z.T)
 
 
@@ -297,7 +304,7 @@ def _trial(params, problem, opts: SolverOptions, su: _Setup, s: _State, axis=Non
     # not use, but the program holds one copy of the rollout instead of two (half the
     # compile), and under vmap both branches of the cond below would run anyway
     c_t, C_t, ok_t, xp_t, Jac_t = linearize(params, problem, su.x_start, su.x_goal, z_try, s.xp,
-                                            opts.dynamics)
+                                            opts.dynamics, opts.devices)
     theta_s = _theta(s.c, s.g)  # at the accepted point
     f_t, grad_t, hess_t, g_t = _cost_terms(su, z_try)
     th_t = _theta(c_t, g_t)
@@ -344,8 +351,15 @@ def _solve_goal(params, problem, opts, xa_goal, init, axis):
 
 
 def _solve_core(params, problem, opts, xa_goal, init):
-    """One goal (:func:`_solve_goal`)."""
-    return _solve_goal(params, problem, opts, xa_goal, init, None)
+    """One goal (:func:`_solve_goal`); with ``opts.devices > 1`` the whole loop on each of
+    that many devices (``shard_map``, every input and output replicated), which split each
+    trial's segments between them (:func:`~ctjax.optimize.transcription.split_segments`)."""
+    if opts.devices == 1:
+        return _solve_goal(params, problem, opts, xa_goal, init, None)
+    mesh = Mesh(np.array(jax.devices()[:opts.devices]), (SEGMENT_AXIS,))
+    one = lambda p, g, i: _solve_goal(p, problem, opts, g, i, None)  # noqa: E731
+    return jax.shard_map(one, mesh=mesh, in_specs=PartitionSpec(), out_specs=PartitionSpec(),
+                         check_vma=False)(params, xa_goal, init)
 
 
 def _solve_batch_core(params, problem, opts, xa_goals, inits):
@@ -358,6 +372,21 @@ _PROBLEM, _OPTIONS = TrajOptProblem(), SolverOptions()  # the defaults (frozen)
 # jit-compiled, the traced programs kept on disk (ctjax/program_store.py)
 _solve_jit = stored(_solve_core, name="solver", static_argnums=(1, 2))
 _solve_batch_jit = stored(_solve_batch_core, name="solver_batch", static_argnums=(1, 2))
+
+
+def _check_devices(opts: SolverOptions, batched: bool) -> None:
+    """Refuse ``opts.devices`` this process cannot give, before any compile."""
+    if opts.devices == 1:
+        return
+    if batched:
+        raise ValueError(f"SolverOptions.devices={opts.devices}: a batch of goals runs on one device "
+                         "(devices=1); split the goals between calls instead")
+    have = jax.device_count()
+    if opts.devices > have:
+        raise ValueError(
+            f"SolverOptions.devices={opts.devices} but this process has {have} JAX device(s); "
+            f"call jax.config.update('jax_num_cpu_devices', {opts.devices}) (or set "
+            f"JAX_NUM_CPU_DEVICES={opts.devices}) before the first JAX computation")
 
 
 def _default_init(params, problem, xa_goal, dynamics, batched):
@@ -381,6 +410,7 @@ def solve(params: Params, problem: TrajOptProblem = _PROBLEM,
     times with one compilation, use :func:`compile_solver`.
     """
     ensure_x64()
+    _check_devices(opts, False)
     if xa_goal is None:
         xa_goal = check_goal(params, problem)
     xa_goal = jnp.asarray(xa_goal, jnp.float64)
@@ -399,6 +429,7 @@ def solve_batch(params: Params, problem: TrajOptProblem, xa_goals: jax.Array,
     hessian="exact", exact_after=K)`` gives them Newton's steps after ``K`` cheap ones
     (measurements in ``docs/optimisation.md``)."""
     ensure_x64()
+    _check_devices(opts, True)
     xa_goals = jnp.asarray(xa_goals, jnp.float64)
     init = _default_init(params, problem, xa_goals, opts.dynamics, True) if init is None else init
     return _solve_batch_jit(params, problem.structure(), opts, xa_goals, init)
@@ -460,6 +491,7 @@ def compile_solver(params: Params, problem: TrajOptProblem = _PROBLEM,
         result = solver(params)              # the example goal and start point
     """
     ensure_x64()
+    _check_devices(options, batched)
     if xa_goal is None:
         if batched:
             raise ValueError("compile_solver(batched=True) needs the example goals xa_goal (B, 6)")
@@ -484,6 +516,7 @@ def prepare_solver(params: Params, problem: TrajOptProblem = _PROBLEM, options: 
     later :func:`compile_solver` or :func:`solve` in this process starts at once; meant for a
     background thread while the start point is computed."""
     ensure_x64()
+    _check_devices(options, False)
     xa_goal = check_goal(params, problem) if xa_goal is None else xa_goal
     n = problem.n_intervals + 1
     shapes = tuple(np.zeros((n, k)) for k in (6, 12, 18))  # (efforts, nodes, xp_nodes)

@@ -21,7 +21,8 @@ from ctjax.backend import backend
 from ctjax.optimize.problem import TrajOptProblem
 from ctjax.params import Params
 
-__all__ = ["segment_rollout", "continuity", "single_shooting_rollout"]
+__all__ = ["segment_rollout", "continuity", "single_shooting_rollout", "split_segments", "on_first_device",
+           "SEGMENT_AXIS"]
 
 
 class Index(NamedTuple):
@@ -79,10 +80,53 @@ def segments(params, problem, X0, XP0, Ua, Ub, dynamics):
                                                 problem.steps_per_interval)
 
 
-def segments_jacobian(params, problem, X0, XP0, Ua, Ub, dynamics):
+# The mesh axis over which a solver with SolverOptions(devices > 1) splits its segments.
+SEGMENT_AXIS = "segments"
+
+
+def split_segments(fn, devices: int, *arrays):
+    """``fn(*arrays)`` for a function whose rows are independent (row ``i`` of every output
+    depends on row ``i`` of the inputs only), its rows split over ``devices`` devices: inside
+    a ``shard_map`` over the mesh axis :data:`SEGMENT_AXIS` (the solver's, with
+    ``SolverOptions(devices > 1)``) where every device holds all the rows, each device
+    evaluates its share (the inputs padded with copies of their last row to a multiple of
+    ``devices``) and the shares are gathered, so that every device again holds all the
+    rows.  ``fn(*arrays)`` when ``devices == 1``."""
+    if devices == 1:
+        return fn(*arrays)
+    n = arrays[0].shape[0]
+    share = -(-n // devices)
+    pad = share * devices - n
+    i = jax.lax.axis_index(SEGMENT_AXIS)
+    mine = [jax.lax.dynamic_slice_in_dim(jnp.concatenate([a, jnp.repeat(a[-1:], pad, axis=0)]) if pad else a,
+                                         i * share, share, 0) for a in arrays]
+    return jax.tree.map(lambda o: jax.lax.all_gather(o, SEGMENT_AXIS, tiled=True)[:n], fn(*mine))
+
+
+def on_first_device(fn, devices: int):
+    """``fn()`` (a pytree of arrays) computed on the first device of the solver's mesh only and
+    summed over :data:`SEGMENT_AXIS` (zeros elsewhere), so that every device holds it; ``fn()``
+    when ``devices == 1``.  For the dense factorisations of a step: the same factorisation
+    on every device at once left the full problem's two-device solve no faster than one
+    device's (the copies compete for the cores), one copy made it about 1.3× faster
+    (``docs/optimisation.md``)."""
+    if devices == 1:
+        return fn()
+    first = jax.lax.axis_index(SEGMENT_AXIS) == 0
+    zeros = lambda: jax.tree.map(lambda a: jnp.zeros(a.shape, a.dtype), jax.eval_shape(fn))  # noqa: E731
+    return jax.lax.psum(jax.lax.cond(first, fn, zeros), SEGMENT_AXIS)
+
+
+def segments_jacobian(params, problem, X0, XP0, Ua, Ub, dynamics, devices: int = 1):
     """:func:`segments` and ``∂Φ/∂(x_k, u_k, u_{k+1})`` (N, 12, 24) by forward mode: the
     JVP of :func:`segments` ``vmap``-ed over 24 tangents, each seeding one input of every
-    segment at once (the segments are independent), the primal computed once."""
+    segment at once (the segments are independent), the primal computed once.  ``devices``:
+    the segments split over that many devices (:func:`split_segments`)."""
+    return split_segments(lambda *a: _segments_jacobian(params, problem, *a, dynamics), devices,
+                          X0, XP0, Ua, Ub)
+
+
+def _segments_jacobian(params, problem, X0, XP0, Ua, Ub, dynamics):
     n = X0.shape[0]
     eye = jnp.eye(24)  # tangent k seeds input k of (x_k (12), u_k (6), u_{k+1} (6))
     seed = lambda lo, hi: jnp.broadcast_to(eye[:, None, lo:hi], (24, n, hi - lo))
@@ -157,12 +201,13 @@ def limits_matrix(params, problem):
     return jnp.asarray(G), h
 
 
-def linearize(params, problem, x_start, x_goal, z, xp, dynamics="fast"):
+def linearize(params, problem, x_start, x_goal, z, xp, dynamics="fast", devices: int = 1):
     """Continuity ``c`` (12N,), its Jacobian ``C`` (12N, nz), ok (), next warm starts,
-    and the segment Jacobians (N, 12, 24) ``C`` is assembled from."""
+    and the segment Jacobians (N, 12, 24) ``C`` is assembled from; the segments split over
+    ``devices`` devices."""
     U, Xi = unpack(problem, z)
     X = node_states(problem, x_start, x_goal, Xi)
-    xe, xpe, ok, Jac = segments_jacobian(params, problem, X[:-1], xp, U[:-1], U[1:], dynamics)
+    xe, xpe, ok, Jac = segments_jacobian(params, problem, X[:-1], xp, U[:-1], U[1:], dynamics, devices)
     c = (xe - X[1:]).reshape(-1)
     return c, assemble_C(problem, Jac), ok.all(), next_warm_starts(xp, xpe), Jac
 
