@@ -55,6 +55,9 @@ from ctjax.optimize import (
     initial_guess,
 )
 
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from run import machine  # noqa: E402  (the same machine record as the full benchmark's)
+
 SMALL = TrajOptProblem(T=0.15, n_intervals=3, dt=0.05, goal_shift=(0.01, 0.005, -0.005),
                        goal_angles=(0.0, 0.05, 0.0))
 
@@ -176,8 +179,9 @@ def main(argv=None):
             args.output.mkdir(parents=True, exist_ok=True)
             (args.output / "results.json").write_text(json.dumps(result, indent=2))
 
+    host = machine()  # CPU, vector extensions, load: the run's conditions
     partial = lambda: save({"problem": dataclasses.asdict(problem), "single": rows,  # noqa: E731
-                            "command": command})
+                            "command": command, "machine": host})
 
     # ---- ctjax
     solver = compile_solver(params, problem, opts, xa, init)
@@ -249,7 +253,7 @@ def main(argv=None):
               f"{v['violation_ctjax']:10.1e}{v['iterations']:7d}{v['setup_s']:9.1f}{v['solve_s']:9.1f}"
               f"{v['s_per_iter']:8.2f}  {'converged' if v['converged'] else 'NOT converged'} "
               f"{v.get('status', '')}")
-    result = {"problem": dataclasses.asdict(problem), "single": rows, "command": command}
+    result = {"problem": dataclasses.asdict(problem), "single": rows, "command": command, "machine": host}
 
     # ---- batch
     if args.batch:
