@@ -407,7 +407,8 @@ def solve(params: Params, problem: TrajOptProblem = _PROBLEM,
     the start point ``(efforts, nodes, xp_nodes)`` (default :func:`initial_guess`).  Check
     ``result.converged``; an infeasible problem returns its best point with
     ``converged == False`` and its ``violation``.  To time the compile, or to solve many
-    times with one compilation, use :func:`compile_solver`.
+    times with one compilation, use :func:`compile_solver`.  ``SolverOptions(devices=n)``
+    splits the work over ``n`` devices of this process (``docs/optimisation.md``).
     """
     ensure_x64()
     _check_devices(opts, False)
