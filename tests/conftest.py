@@ -3,7 +3,10 @@
 from __future__ import annotations
 
 import os
+import subprocess
+import sys
 import warnings
+from pathlib import Path
 
 import jax
 import jax.numpy as jnp
@@ -23,6 +26,24 @@ if "xla_backend_optimization_level" not in os.environ.get("XLA_FLAGS", ""):
 # The test run uses ctjax's runtime policy, as the command line does: compiled programs shared
 # through the on-disk cache (across test files, workers and runs), one XLA intra-op thread.
 ctjax.configure()
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def start_script(script: str, **env: str) -> subprocess.Popen:
+    """``python -c script`` in a process of its own, from the repository root, with this
+    process's environment plus ``env`` (ctjax importable, JAX on the CPU), its output piped:
+    for settings that must precede JAX's start (device counts).  :func:`finish_script` waits."""
+    return subprocess.Popen([sys.executable, "-c", script], cwd=ROOT, text=True,
+                            env=dict(os.environ, PYTHONPATH=str(ROOT), JAX_PLATFORMS="cpu", **env),
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+
+
+def finish_script(proc: subprocess.Popen, timeout: float = 900) -> None:
+    """Wait for a :func:`start_script` process; fail with the end of its stderr unless it exited 0."""
+    _, err = proc.communicate(timeout=timeout)
+    assert proc.returncode == 0, err[-3000:]
+
 
 # Heaviest files first (measured on the 2-core machine: the solver's tests ~9 min, the
 # benchmark smoke run ~1 min (was ~3.5 with --tiny), the optimiser's derivatives ~3 min, ...), so that

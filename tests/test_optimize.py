@@ -13,15 +13,12 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import os
-import subprocess
-import sys
 import textwrap
-from pathlib import Path
 
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from conftest import ROOT, finish_script, start_script
 from trajopt_small import BASELINE_SAME_COST, EXACT_AFTER, FEASIBLE, OPTS, OPTS_EXACT, SAME_OPTIMUM, SMALL
 
 from ctjax.optimize import (
@@ -42,9 +39,6 @@ def goal(small_goal):
 @pytest.fixture(scope="module")
 def init(small_init):
     return small_init
-
-
-ROOT = Path(__file__).resolve().parents[1]
 
 
 @pytest.fixture(scope="module")
@@ -71,9 +65,7 @@ def two_device_subprocess(tmp_path_factory):
                  violation=float(r.violation), converged=bool(r.converged),
                  devices=len(r.efforts.sharding.device_set))
     """)
-    env = dict(os.environ, JAX_NUM_CPU_DEVICES="2", PYTHONPATH=str(ROOT), JAX_PLATFORMS="cpu")
-    proc = subprocess.Popen([sys.executable, "-c", script], env=env, cwd=ROOT,
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    proc = start_script(script, JAX_NUM_CPU_DEVICES="2")
     yield proc, out
     if proc.poll() is None:
         proc.kill()
@@ -284,8 +276,7 @@ def test_two_devices_reach_the_one_device_optimum(two_device_subprocess, jax_sol
     one-device solver's minimiser (another program and another order of the round-off, so
     the trial points may differ: the optimum agrees to the solver's tolerances)."""
     proc, out = two_device_subprocess
-    _, err = proc.communicate(timeout=900)
-    assert proc.returncode == 0, err[-3000:]
+    finish_script(proc)
     r = np.load(out)
     assert int(r["devices"]) == 2
     assert bool(r["converged"]) and float(r["violation"]) <= FEASIBLE

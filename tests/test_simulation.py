@@ -10,16 +10,13 @@ table of ``K`` rows) so that each jitted function compiles once for the module; 
 from __future__ import annotations
 
 import json
-import os
-import subprocess
-import sys
 import textwrap
-from pathlib import Path
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from conftest import finish_script, start_script
 
 import ctjax
 from ctjax import simulation as S
@@ -28,7 +25,6 @@ from ctjax.cli import main as cli_main
 from ctjax.simulation import screen as SC
 from ctjax.simulation.batch import default_chunk
 
-ROOT = Path(__file__).resolve().parents[1]
 T_END = 0.32          # s: short horizons keep the open-loop instability (≈12 1/s) mild
 K = 9                 # effort-table rows, every 0.04 s: knots on every step grid used here
 MAX_STEPS = 128       # one scan length for all rollouts (n_steps is traced)
@@ -128,10 +124,7 @@ def sharded_subprocess(tmp_path_factory, params, table, start):
                  devices=len(r.x.sharding.device_set), step_diff=step_diff,
                  flags=np.array(flags))
     """)
-    env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=4",
-               PYTHONPATH=str(ROOT), JAX_PLATFORMS="cpu")
-    proc = subprocess.Popen([sys.executable, "-c", script], env=env, cwd=ROOT,
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    proc = start_script(script, XLA_FLAGS="--xla_force_host_platform_device_count=4")
     yield proc, folder / "out.npz"
     if proc.poll() is None:
         proc.kill()
@@ -327,8 +320,7 @@ def test_singular_member_does_not_spoil_the_batch(params, table, start, batch4):
 
 def test_sharded_equals_one_at_a_time(sharded_subprocess, batch4):
     proc, out = sharded_subprocess
-    _, err = proc.communicate(timeout=900)
-    assert proc.returncode == 0, err[-3000:]
+    finish_script(proc)
     r = np.load(out)
     assert int(r["devices"]) == 4  # the result really is spread over 4 devices
     assert r["status"].tolist() == [S.STATUS_OK] * 4
