@@ -6,8 +6,9 @@ point (the quintic rest-to-rest guess with its inverse-dynamics efforts).  The r
 
 * ``ctjax``: ctjax's SQP (:func:`ctjax.optimize.compile_solver`);
 * ``ipopt_casadi``: CasADi + IPOPT as CasADi is meant to be used (:mod:`ctjax.ipopt_casadi`:
-  the RK4 step one flat SX expression, the loop closure at the nodes as NLP variables and
-  constraints, ``map``/``mapaccum`` over segments and steps);
+  lifted, every RK4 stage's passive coordinates, velocities, accelerations and loop-closure
+  forces NLP variables with the stage's equations as constraints; the constraint Jacobian
+  one step's SX Jacobian mapped over the steps);
 * ``ipopt_jax``: IPOPT driven by ctjax's own jitted continuity, Jacobian and Hessian
   (:mod:`ctjax.ipopt_jax`), so that solver and evaluation speed are measured apart;
 * ``ipopt`` (``--ipopt-rootfinder`` or ``--ipopt-warm``): the Opti-stack baseline with a root
@@ -126,7 +127,6 @@ def main(argv=None):
                     help="comma-separated: casadi (ipopt_casadi), jax (ipopt_jax); '' for none")
     ap.add_argument("--casadi-hessian", default="gauss-newton", choices=CASADI_HESSIANS,
                     help="ipopt_casadi's Hessian")
-    ap.add_argument("--casadi-jit", action="store_true", help="ipopt_casadi: CasADi C code generation")
     ap.add_argument("--ipopt-jax-hessian", default="gauss-newton", choices=JAX_HESSIANS,
                     help="ipopt_jax's Hessian")
     ap.add_argument("--ipopt-max-time", type=float, default=None,
@@ -218,12 +218,13 @@ def main(argv=None):
               f"build {ij.build_s:.1f} s, solve {ij.solve_s:.1f} s", flush=True)
     # ---- CasADi + IPOPT
     if "casadi" in baselines:
-        cb = CasadiIpopt(params, problem, hessian=args.casadi_hessian, jit=args.casadi_jit,
+        cb = CasadiIpopt(params, problem, hessian=args.casadi_hessian,
                          print_level=pl, max_wall_time=args.ipopt_max_time)
         print(f"ipopt_casadi: NLP built in {cb.build_s:.1f} s", flush=True)
         ic = cb.solve(np.asarray(xa), init_np)
         rows["ipopt_casadi"] = _row(ic, ref, common(ic.efforts, ic.nodes),
-                                    hessian=args.casadi_hessian, jit=args.casadi_jit)
+                                    hessian=args.casadi_hessian, start_s=ic.history["start_s"],
+                                    jac_g_s=ic.history["jac_g_s"])
         partial()
         print(f"ipopt_casadi: cost {ic.cost:.10g}, {ic.iterations} iterations, {ic.status}, "
               f"solve {ic.solve_s:.1f} s", flush=True)

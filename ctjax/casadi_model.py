@@ -27,7 +27,7 @@ import numpy as np
 from ctjax import robot
 from ctjax.params import Params
 
-__all__ = ["CasadiModel"]
+__all__ = ["CasadiModel", "newton_euler"]
 
 
 def _rx(a):
@@ -70,6 +70,49 @@ def _vee(S):
     return ca.vertcat(W[2, 1], W[0, 2], W[1, 0])
 
 
+def _numbers(params: Params):
+    """``(scalars, inertias)``: the parameters as Python floats and 3×3 arrays."""
+    values = {k: np.asarray(v, dtype=float) for k, v in params.to_dict().items()}
+    return ({k: float(v) for k, v in values.items() if v.ndim == 0},
+            {k: v for k, v in values.items() if v.ndim == 2})
+
+
+def newton_euler(params: Params) -> ca.Function:
+    """The loop constraints and the equations of motion of the 24 coordinates as residuals,
+    one SX function without linear solves (for :mod:`ctjax.ipopt_casadi`, whose every RK4
+    stage then stays a small expression):
+
+    ``newton_euler(q (24,), qd (24,), qdd (24,), lam (18,)) -> (f (18,), A q̇ (18,),
+    Aᵀλ (24,), A q̈ (18,), Ȧq̇ (18,), tau (24,))`` with ``tau = M q̈ + C q̇ + G`` by
+    Newton–Euler projected on the coordinates (the virtual work of Eq. 37–40 for all 24):
+    per body ``J_vᵀ(m a + m g e_y) + J_ωᵀ(I_w α + ω × I_w ω)``, ``a`` and ``α`` the COM and
+    angular accelerations, ``J_v = ∂c/∂q``, ``J_ω = ∂ω/∂q̇`` (world frame, ``skew(ω) =
+    ṘRᵀ``).  The constrained dynamics (Eq. 26–30) are then ``tau + Aᵀλ = [0; F̄]`` with the
+    loop constraints differentiated twice, ``A q̈ + Ȧq̇ = 0``.  Units: SI, ``y`` up
+    (``docs/conventions.md``)."""
+    P, I = _numbers(params)
+    q, qd, qdd = ca.SX.sym("q", 24), ca.SX.sym("qd", 24), ca.SX.sym("qdd", 24)
+    lam = ca.SX.sym("lam", 18)
+    Rs, coms, masses, inertias, f = CasadiModel._bodies(P, I, q)
+    tau = ca.SX.zeros(24)
+    for R, com, m, Ib in zip(Rs, coms, masses, inertias, strict=True):
+        v = ca.jtimes(com, q, qd)
+        Rdot = ca.reshape(ca.jtimes(ca.reshape(R, 9, 1), q, qd), 3, 3)
+        w = _vee(Rdot @ R.T)
+        a = ca.jtimes(v, q, qd) + ca.jtimes(com, q, qdd)
+        alpha = ca.jtimes(w, q, qd) + ca.jtimes(w, qd, qdd)
+        Iw = R @ ca.DM(Ib) @ R.T
+        force = m * a + ca.vertcat(0, m * P["g"], 0)
+        torque = Iw @ alpha + ca.cross(w, Iw @ w)
+        tau = tau + ca.jtimes(com, q, force, True) + ca.jtimes(w, qd, torque, True)
+    fd = ca.jtimes(f, q, qd)
+    return ca.Function("newton_euler", [q, qd, qdd, lam],
+                       [f, fd, ca.jtimes(f, q, lam, True), ca.jtimes(f, q, qdd),
+                        ca.jtimes(fd, q, qd), tau],
+                       ["q", "qd", "qdd", "lam"], ["f", "A_qd", "At_lam", "A_qdd", "Adot_qd", "tau"],
+                       {"cse": True})
+
+
 class CasadiModel:
     """CasADi functions of the robot with parameters ``params`` baked in as numbers.
 
@@ -84,9 +127,7 @@ class CasadiModel:
     """
 
     def __init__(self, params: Params, *, fk_tol: float = 1e-13):
-        values = {k: np.asarray(v, dtype=float) for k, v in params.to_dict().items()}
-        P = {k: float(v) for k, v in values.items() if v.ndim == 0}
-        I = {k: v for k, v in values.items() if v.ndim == 2}
+        P, I = _numbers(params)
         self.P = P
         q = ca.SX.sym("q", 24)
         qd = ca.SX.sym("qd", 24)

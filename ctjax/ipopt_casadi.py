@@ -1,24 +1,33 @@
-"""The minimum-effort problem written for CasADi + IPOPT the way CasADi is meant to be used.
+"""The minimum-effort problem written for CasADi + IPOPT as CasADi is meant to be used: lifted.
 
 The same discretised problem as :mod:`ctjax.optimize` (the same intervals, RK4 steps, efforts
-linear over each interval, exact cost, the start and goal-at-rest states fixed, the limits
-as bounds on the interior node states), transcribed for CasADi:
+linear over each interval, exact cost, the start and goal-at-rest states fixed, the limits as
+bounds on the interior node states), transcribed so that every function CasADi differentiates
+is small and IPOPT sees the sparsity:
 
-* the RK4 step one flat SX expression (:class:`ctjax.casadi_step.SXModel`: Kane's reduced
-  dynamics, forward kinematics by a predictor and a fixed number of Newton steps), so CasADi
-  differentiates it as an expression graph instead of through a ``rootfinder`` node;
-* the loop closure at the interior nodes as algebraic variables of the NLP: the passive
-  coordinates ``xp_k`` (18 each) with ``f(xp_k, Xa_k) = 0`` as constraints, so that each
-  segment starts from a closed configuration without an inner solve;
-* a segment is the step ``mapaccum``-ed over its RK4 steps, all segments one ``map``; the
-  constraint Jacobian is block-sparse (multiple shooting);
-* ``hessian``: ``"gauss-newton"`` (the cost's exact Hessian only, as ctjax's default SQP:
-  the constant ``2H``, no second derivatives of the dynamics), ``"exact"`` (CasADi's
-  Lagrangian Hessian through the steps), or ``"limited-memory"`` (IPOPT's L-BFGS);
-* ``jit``: compile the NLP's functions to C (needs a C compiler).
+* every RK4 stage of every step has variables of its own, ``z = [x_p (18), ẋ_p (18),
+  q̈ (24), λ (18)]``, and the equations of the constrained dynamics at that stage
+  (:func:`ctjax.casadi_model.newton_euler`): ``f(q) = 0``, ``A q̇ = 0``,
+  ``tau + Aᵀλ = [0; F̄]``, ``A q̈ + Ȧq̇ = 0``.  They are what ctjax's RK4 step solves at each
+  stage (forward kinematics, the passive velocities, the forward dynamics), stated as
+  constraints instead of solved inside the step, so no expression holds a linear solve;
+* the state ``[Xa, Ẋa]`` after every step is a variable too, with the RK4 update as its
+  constraint (the state at the nodes, every ``steps_per_interval`` steps, carries the limits);
+* IPOPT's constraint Jacobian (``jac_g``) is one step's SX Jacobian mapped over the steps, its
+  nonzeros placed into the global pattern by index.  Left to itself, CasADi's MX
+  differentiation through the mapped step takes one forward sweep of the step per colour of the
+  Jacobian (about 350), an order of magnitude slower;
+* ``hessian``: ``"gauss-newton"`` (the cost's constant ``2H`` only, as ctjax's default SQP;
+  passed as ``hess_lag``) or ``"limited-memory"`` (IPOPT's L-BFGS);
+* MUMPS with pivot tolerance ``1e-2`` and the QAMD ordering (IPOPT's defaults: 1e-6 and
+  automatic): with 1 ms steps the defaults misjudged the inertia of the KKT matrix, and IPOPT
+  regularised every step and stalled (docs/optimisation.md, Baselines).
 
-Started from :func:`ctjax.optimize.initial_guess`, its passive coordinates as the start of the
-``xp_k``.  Units: SI.
+At a solution the stage variables are those of ctjax's RK4 step, so the optimum is the same.
+Started from :func:`ctjax.optimize.initial_guess` with every segment simulated from its node
+under the start's efforts (:meth:`CasadiIpopt.start`, in this module's own model), so the
+start's continuity defects are the shooting ones.  Units: SI; conventions:
+``docs/conventions.md``.
 """
 
 from __future__ import annotations
@@ -29,133 +38,223 @@ import casadi as ca
 import jax.numpy as jnp
 import numpy as np
 
-from ctjax.casadi_step import SXModel
+from ctjax.casadi_model import newton_euler
 from ctjax.ipopt_baseline import IpoptResult
 from ctjax.optimize import TrajOptProblem, effort_hessian, initial_guess, start_state
 from ctjax.params import Params
 
-__all__ = ["CASADI_HESSIANS", "CasadiIpopt"]
+__all__ = ["CASADI_HESSIANS", "CasadiIpopt", "STAGE_SIZE"]
 
-CASADI_HESSIANS = ("gauss-newton", "exact", "limited-memory")
+CASADI_HESSIANS = ("gauss-newton", "limited-memory")
+STAGE_SIZE = 78   # per RK4 stage: x_p 18, ẋ_p 18, q̈ 24, λ 18
+_STEP = 12 + 12 + 6 + 6 + 4 * STAGE_SIZE   # one step's inputs: x, x_next, U_k, U_k+1, 4 stages
 
 
 class CasadiIpopt:
-    """The NLP built once for a problem; :meth:`solve` runs IPOPT for one goal.
+    """The lifted NLP built once for a problem; :meth:`solve` runs IPOPT for one goal.
 
-    ``newton``: Newton steps of forward kinematics per RK4 stage (default: 1 for steps up to
-    2 ms, whose stages are close enough for the predictor, else 3).  ``tol``: IPOPT's ``tol``
-    and ``constr_viol_tol``.  ``max_wall_time``: IPOPT's wall-clock limit per solve, s.
+    ``tol``: IPOPT's ``tol`` and ``constr_viol_tol``.  ``max_wall_time``: IPOPT's wall-clock
+    limit per solve, s.  ``ipopt_options``: more IPOPT options (they override these).
+
+    Attributes: ``sizes = (nu, nx, nz)`` (efforts, step states, stage variables in the decision
+    vector ``w = [U, S_1..S_{K-1}, Z_0..Z_{K-1}]`` of ``K`` steps), ``step_residual(v (360,),
+    ab (2,)) -> (324,)`` (one step's 4 × 78 stage equations and its 12 state rows, ``v =
+    [x, x_next, U_k, U_k+1, z_1..z_4]``, ``ab`` the step's start and end as fractions of its
+    interval), ``constraints(w, p) -> g``, ``build_s``.
     """
 
     def __init__(self, params: Params, problem: TrajOptProblem | None = None, *,
                  hessian: str = "gauss-newton", tol: float = 1e-10, max_iter: int = 500,
-                 print_level: int = 0, newton: int | None = None, jit: bool = False,
-                 max_wall_time: float | None = None):
+                 print_level: int = 0, max_wall_time: float | None = None,
+                 ipopt_options: dict | None = None):
         if hessian not in CASADI_HESSIANS:
             raise ValueError(f"CasadiIpopt: hessian must be one of {CASADI_HESSIANS}, got {hessian!r}")
         t0 = time.perf_counter()
         problem = TrajOptProblem() if problem is None else problem
         self.params, self.problem, self.hessian = params, problem, hessian
         n, m, dt = problem.n_intervals, problem.steps_per_interval, problem.dt
-        newton = (1 if dt <= 2e-3 else 3) if newton is None else newton
-        self.model = SXModel(params, newton=newton)
-        step = self.model.step(dt)
-        # one segment: m steps, efforts linear from u0 to u1 over the interval
-        x0, xp0 = ca.MX.sym("x0", 12), ca.MX.sym("xp0", 18)
-        u0, u1 = ca.MX.sym("u0", 6), ca.MX.sym("u1", 6)
-        a = ca.DM(np.arange(m)[None, :] / m)
-        b = ca.DM(np.arange(1, m + 1)[None, :] / m)
-        acc = step.mapaccum("steps", m, [0, 1], [0, 1])
-        Xs, XPs = acc(x0, xp0, u0 @ (1 - a) + u1 @ a, u0 @ (1 - b) + u1 @ b)
-        seg = ca.Function("segment", [x0, xp0, u0, u1], [Xs[:, -1], XPs[:, -1]],
-                          ["x0", "xp0", "u0", "u1"], ["x_end", "xp_end"])
-        self.segments = seg.map(n)
-        # decision vector w = [U (6(n+1)), Xi (12(n-1)), XPi (18(n-1))], column-major blocks
-        nu, nx, npv = 6 * (n + 1), 12 * (n - 1), 18 * (n - 1)
-        self.sizes = (nu, nx, npv)
-        w = ca.MX.sym("w", nu + nx + npv)
-        U = ca.reshape(w[:nu], 6, n + 1)
-        Xi = ca.reshape(w[nu:nu + nx], 12, n - 1)
-        XPi = ca.reshape(w[nu + nx:], 18, n - 1)
-        pv = ca.MX.sym("p", 12 + 12 + 18)   # start state, goal state, passives at the start
-        xs, xg, xps = pv[:12], pv[12:24], pv[24:]
-        X = ca.horzcat(xs, Xi, xg)
-        XP = ca.horzcat(xps, XPi)
-        Xend, _ = self.segments(X[:, :n], XP, U[:, :n], U[:, 1:])
-        cont = ca.vec(Xend - X[:, 1:])
-        closure = ca.vec(self.model.closure.map(n - 1)(XPi, Xi[:6, :])) if n > 1 else ca.MX()
-        g = ca.vertcat(cont, closure)
+        K = n * m
+        ne = newton_euler(params)
+
+        def stage(xs, z, u):
+            """The 78 stage equations at state ``xs`` (12,) and its derivative ``[Ẋa, Ẍa]``."""
+            q = ca.vertcat(z[0:18], xs[:6])
+            qd = ca.vertcat(z[18:36], xs[6:])
+            qdd, lam = z[36:60], z[60:78]
+            f, Aqd, Atl, Aqdd, Adq, tau = ne(q, qd, qdd, lam)
+            r = ca.vertcat(f, Aqd, tau + Atl - ca.vertcat(ca.SX.zeros(18), u), Aqdd + Adq)
+            return r, ca.vertcat(xs[6:], qdd[18:])
+
+        x, xn = ca.SX.sym("x", 12), ca.SX.sym("x_next", 12)
+        Uk, Uk1, ab = ca.SX.sym("U_k", 6), ca.SX.sym("U_k1", 6), ca.SX.sym("ab", 2)
+        zs = ca.SX.sym("z", 4 * STAGE_SIZE)
+        Z = ca.reshape(zs, STAGE_SIZE, 4)
+        u0 = (1 - ab[0]) * Uk + ab[0] * Uk1
+        u1 = (1 - ab[1]) * Uk + ab[1] * Uk1
+        um = 0.5 * (u0 + u1)
+        r1, k1 = stage(x, Z[:, 0], u0)
+        r2, k2 = stage(x + 0.5 * dt * k1, Z[:, 1], um)
+        r3, k3 = stage(x + 0.5 * dt * k2, Z[:, 2], um)
+        r4, k4 = stage(x + dt * k3, Z[:, 3], u1)
+        r = ca.vertcat(r1, r2, r3, r4, xn - (x + dt / 6.0 * (k1 + 2 * k2 + 2 * k3 + k4)))
+        v = ca.vertcat(x, xn, Uk, Uk1, zs)
+        self.step_residual = ca.Function("step_residual", [v, ab], [r], {"cse": True})
+        Jl = ca.jacobian(r, v)
+        step_jac = ca.Function("step_jacobian", [v, ab], [Jl.nz[:]], {"cse": True})
+        # the start's stage solve: residual and the three diagonal blocks of ∂r/∂z (the
+        # equations are block triangular in x_p, ẋ_p, (q̈, λ))
+        xs1, z1, uu = ca.SX.sym("xs", 12), ca.SX.sym("z", STAGE_SIZE), ca.SX.sym("u", 6)
+        rs1, ks1 = stage(xs1, z1, uu)
+        self._stage = ca.Function("stage", [xs1, z1, uu], [
+            rs1, ks1, ca.jacobian(rs1[0:18], z1[0:18]), ca.jacobian(rs1[18:36], z1[18:36]),
+            ca.jacobian(rs1[36:78], z1[36:78])], {"cse": True}).map(n)
+
+        # ---- decision vector and the gather of every step's inputs from [w; p]
+        nu, nx, nz = 6 * (n + 1), 12 * (K - 1), 4 * STAGE_SIZE * K
+        self.sizes = (nu, nx, nz)
+        nw = nu + nx + nz
+        j = np.arange(K)
+        k = j // m
+        state_col = lambda i: nu + 12 * (i - 1)   # noqa: E731  (S_i, 1 <= i <= K-1)
+        col = np.empty((_STEP, K), dtype=np.int64)   # the column in w of each step input, -1: in p
+        ramp = np.arange(12)[:, None]
+        col[:12] = np.where(j >= 1, state_col(j), -1) + np.where(j >= 1, ramp, 0)
+        col[12:24] = np.where(j + 1 <= K - 1, state_col(j + 1), -1) + np.where(j + 1 <= K - 1, ramp, 0)
+        col[24:30] = 6 * k + np.arange(6)[:, None]
+        col[30:36] = 6 * (k + 1) + np.arange(6)[:, None]
+        col[36:] = nu + nx + 4 * STAGE_SIZE * j + np.arange(4 * STAGE_SIZE)[:, None]
+        src = col.copy()   # index into [w; p], p = [x_start (12), x_goal (12)]
+        src[:12, 0] = nw + np.arange(12)
+        src[12:24, K - 1] = nw + 12 + np.arange(12)
+        w = ca.MX.sym("w", nw)
+        pv = ca.MX.sym("p", 24)
+        V = ca.reshape(ca.vertcat(w, pv)[src.T.ravel().tolist()], _STEP, K)
+        AB = ca.DM(np.vstack([(j % m) / m, (j % m + 1) / m]))
+        g = ca.vec(self.step_residual.map(K, "serial")(V, AB))
+        # every nonzero of every step's Jacobian lands in one place of the global one
+        lr, lc = (np.asarray(a) for a in Jl.sparsity().get_triplet())
+        grow = (r.shape[0] * j[None, :] + lr[:, None]).T.ravel()
+        gcol = col[lc, :].T.ravel()
+        keep = np.nonzero(gcol >= 0)[0]
+        pick = keep[np.lexsort((grow[keep], gcol[keep]))]   # column-major, as CasADi stores
+        sp = ca.Sparsity.triplet(g.shape[0], nw, grow[pick].tolist(), gcol[pick].tolist())
+        Jnz = ca.vec(step_jac.map(K, "serial")(V, AB))
+        jac_g = ca.Function("jac_g", [w, pv], [g, ca.MX(sp, Jnz[pick.tolist()])],
+                            ["x", "p"], ["g", "jac_g_x"])
+        self.constraints = ca.Function("g", [w, pv], [g], ["w", "p"], ["g"])
         Hm = effort_hessian(problem)
-        self._Hm = Hm
-        uu = w[:nu]   # node-major order of effort_hessian = column-major U
-        f = ca.bilin(ca.DM(Hm), uu, uu)
-        self._cost = ca.Function("cost", [w], [f])
-        self._g = ca.Function("g", [w, pv], [cont, closure])
-        self._w, self._pv = w, pv
-        nlp = {"x": w, "p": pv, "f": f, "g": g}
+        f = ca.bilin(ca.DM(Hm), w[:nu], w[:nu])   # node-major efforts, as effort_hessian's
         ipopt = {"tol": tol, "constr_viol_tol": tol, "print_level": print_level,
                  "max_iter": max_iter, "mu_strategy": "adaptive",
+                 "mumps_pivtol": 1e-2, "mumps_pivot_order": 6,
                  "hessian_approximation": "limited-memory" if hessian == "limited-memory" else "exact",
-                 **({} if max_wall_time is None else {"max_wall_time": float(max_wall_time)})}
-        opts = {"print_time": False, "ipopt": ipopt}
+                 **({} if max_wall_time is None else {"max_wall_time": float(max_wall_time)}),
+                 **(ipopt_options or {})}
+        opts = {"print_time": False, "ipopt": ipopt, "jac_g": jac_g}
         if hessian == "gauss-newton":   # σ ∇²E only: constant, on the efforts' block
-            sig = ca.MX.sym("sigma")
-            lam = ca.MX.sym("lam_g", g.shape[0])
-            Hfull = np.zeros((w.shape[0], w.shape[0]))
-            Hfull[:nu, :nu] = 2 * Hm
-            rows, cols = np.nonzero(np.triu(Hfull))
-            sp = ca.Sparsity.triplet(w.shape[0], w.shape[0], rows.tolist(), cols.tolist())
-            r_sp, c_sp = sp.get_triplet()   # the pattern's own (column-major) order
-            Htri = ca.DM(sp, Hfull[np.asarray(r_sp), np.asarray(c_sp)])
-            opts["hess_lag"] = ca.Function("hess_gn", [w, pv, sig, lam], [sig * Htri])
-        if jit:
-            opts.update({"jit": True, "compiler": "shell",
-                         "jit_options": {"flags": ["-O1"], "verbose": False}})
-        self.solver = ca.nlpsol("casadi_ipopt", "ipopt", nlp, opts)
+            sig, lam = ca.MX.sym("sigma"), ca.MX.sym("lam_g", g.shape[0])
+            rows, cols = np.nonzero(np.triu(2 * Hm))
+            hsp = ca.Sparsity.triplet(nw, nw, rows.tolist(), cols.tolist())
+            r_sp, c_sp = (np.asarray(a) for a in hsp.get_triplet())   # column-major order
+            opts["hess_lag"] = ca.Function("hess_gn", [w, pv, sig, lam],
+                                           [sig * ca.DM(hsp, (2 * Hm)[r_sp, c_sp])])
+        self.solver = ca.nlpsol("casadi_ipopt", "ipopt", {"x": w, "p": pv, "f": f, "g": g}, opts)
         b_min, b_max, beta_max = (float(np.asarray(v)) for v in problem.limits(params))
-        lo = np.full(w.shape[0], -np.inf)
-        hi = np.full(w.shape[0], np.inf)
-        for k in range(n - 1):
-            base = nu + 12 * k
+        lo, hi = np.full(nw, -np.inf), np.full(nw, np.inf)
+        for kk in range(1, n):   # the interior nodes: S_{kk m}
+            base = state_col(kk * m)
             lo[base:base + 3], hi[base:base + 3] = -beta_max, beta_max
             lo[base + 3:base + 6], hi[base + 3:base + 6] = b_min, b_max
         self.lbx, self.ubx = lo, hi
         self.build_s = time.perf_counter() - t0
 
+    def _stage_solve(self, xs, z, u, tol=1e-13, max_iter=30):
+        """Every segment's stage at states ``xs`` (n, 12), efforts ``u`` (n, 6), from the
+        guesses ``z`` (n, 78): Newton on the loop constraints, then the passive velocities and
+        ``(q̈, λ)`` (linear).  Returns ``z`` and the state derivatives (n, 12)."""
+        z = z.copy()
+        args = lambda: (xs.T, z.T, u.T)   # noqa: E731
+        for _ in range(max_iter):
+            r, _, Jx, _, _ = self._stage(*args())
+            r = np.asarray(r)[:18].T
+            if np.abs(r).max() <= tol:
+                break
+            Jx = np.asarray(Jx).reshape(18, -1, 18).transpose(1, 0, 2)   # (n, 18, 18)
+            z[:, :18] -= np.linalg.solve(Jx, r[..., None])[..., 0]
+        else:
+            raise RuntimeError("CasadiIpopt.start: forward kinematics did not converge")
+        for rows, blk in ((slice(18, 36), 3), (slice(36, 78), 4)):
+            out = self._stage(*args())
+            r = np.asarray(out[0])[rows].T
+            nb = r.shape[1]
+            J = np.asarray(out[blk]).reshape(nb, -1, nb).transpose(1, 0, 2)
+            z[:, rows] -= np.linalg.solve(J, r[..., None])[..., 0]
+        return z, np.asarray(self._stage(*args())[1]).T
+
+    def start(self, init, x_start, x_goal) -> np.ndarray:
+        """The decision vector of ``init = (efforts (N+1, 6), nodes (N+1, 12), xp_nodes (N+1,
+        18))``: each segment simulated from its node guess under the interpolated efforts, its
+        stage variables solved at every stage (:meth:`_stage_solve`)."""
+        prob = self.problem
+        n, m, dt = prob.n_intervals, prob.steps_per_interval, prob.dt
+        eff, nodes, xpn = (np.asarray(a, dtype=float) for a in init)
+        nodes = nodes.copy()
+        nodes[0], nodes[-1] = x_start, x_goal
+        S = np.zeros((n, m, 12))
+        Zs = np.zeros((n, m, 4, STAGE_SIZE))
+        xs = nodes[:-1].copy()
+        z = np.zeros((n, STAGE_SIZE))
+        z[:, :18] = xpn[:-1]
+        for jj in range(m):
+            a, b = jj / m, (jj + 1) / m
+            u0 = (1 - a) * eff[:-1] + a * eff[1:]
+            u1 = (1 - b) * eff[:-1] + b * eff[1:]
+            um = 0.5 * (u0 + u1)
+            S[:, jj] = xs
+            ks = []
+            for i, (c, u) in enumerate(((0.0, u0), (0.5, um), (0.5, um), (1.0, u1))):
+                z, kd = self._stage_solve(xs + c * dt * ks[-1] if ks else xs, z, u)
+                Zs[:, jj, i] = z
+                ks.append(kd)
+            xs = xs + dt / 6.0 * (ks[0] + 2 * ks[1] + 2 * ks[2] + ks[3])
+        states = S.reshape(n * m, 12)[1:]   # S_1 .. S_{K-1}; S_{km} are the node guesses
+        return np.concatenate([eff.reshape(-1), states.reshape(-1), Zs.reshape(-1)])
+
     def solve(self, xa_goal, init=None) -> IpoptResult:
         """Solve for goal actuators ``xa_goal`` (6,) from ``init`` = ``(efforts, nodes,
         xp_nodes)`` as from :func:`ctjax.optimize.initial_guess` (computed if omitted).
-        ``violation``: the max-norm of the continuity and loop-closure residuals and the
-        limits' excess at the answer, in this model."""
+        ``violation``: the max-norm of all constraints (stage equations, RK4 updates) and of
+        the limits' excess at the answer, in this model.  ``build_s`` includes the start's
+        simulation."""
         p, prob = self.params, self.problem
-        n = prob.n_intervals
-        nu, nx, npv = self.sizes
+        n, m = prob.n_intervals, prob.steps_per_interval
+        nu, nx, _ = self.sizes
         xa_goal = np.asarray(xa_goal, dtype=float)
         if init is None:
             init = initial_guess(p, prob, jnp.asarray(xa_goal))
-        eff0, nodes0, xp0 = (np.asarray(v) for v in init)
         x_start = np.asarray(start_state(p, prob))
-        xp_start = xp0[0]
-        for _ in range(3):  # the start's passives to round-off (the guess is already closed)
-            xp_start = np.asarray(self.model.newton(xp_start, x_start[:6])).ravel()
-        pv = np.concatenate([x_start, xa_goal, np.zeros(6), xp_start])
-        w0 = np.concatenate([eff0.reshape(-1), nodes0[1:-1].reshape(-1), xp0[1:-1].reshape(-1)])
+        x_goal = np.concatenate([xa_goal, np.zeros(6)])
+        pv = np.concatenate([x_start, x_goal])
+        t0 = time.perf_counter()
+        w0 = self.start(init, x_start, x_goal)
+        start_s = time.perf_counter() - t0
         t0 = time.perf_counter()
         sol = self.solver(x0=w0, p=pv, lbx=self.lbx, ubx=self.ubx, lbg=0.0, ubg=0.0)
         wall = time.perf_counter() - t0
         stats = self.solver.stats()
         ws = np.asarray(sol["x"]).ravel()
-        U = ws[:nu].reshape(n + 1, 6)
-        Xi = ws[nu:nu + nx].reshape(n - 1, 12)
-        nodes = np.vstack([x_start[None], Xi, np.concatenate([xa_goal, np.zeros(6)])[None]])
-        cont, clo = (np.asarray(v) for v in self._g(ws, pv))
+        S = ws[nu:nu + nx].reshape(-1, 12)
+        nodes = np.vstack([x_start[None], S[m - 1::m], x_goal[None]])
+        assert nodes.shape[0] == n + 1
+        g = np.asarray(self.constraints(ws, pv)).ravel()
         excess = max(0.0, float(np.max(self.lbx - ws)), float(np.max(ws - self.ubx)))
-        viol = float(max(np.max(np.abs(cont)), np.max(np.abs(clo), initial=0.0), excess))
         it = stats.get("iterations", {})
         hist = {"cost": list(it.get("obj", [])), "violation": list(it.get("inf_pr", [])),
-                "grad_norm": list(it.get("inf_du", []))}
-        return IpoptResult(U, nodes, float(sol["f"]), viol,
+                "grad_norm": list(it.get("inf_du", [])), "start_s": start_s,
+                "jac_g_s": float(stats.get("t_wall_nlp_jac_g", 0.0))}
+        return IpoptResult(ws[:nu].reshape(n + 1, 6), nodes, float(sol["f"]),
+                           float(max(np.abs(g).max(), excess)),
                            int(stats.get("iter_count", len(hist["cost"]))),
-                           float(stats.get("t_wall_total", wall)), self.build_s,
+                           float(stats.get("t_wall_total", wall)), self.build_s + start_s,
                            str(stats.get("return_status", "")), bool(stats.get("success", False)),
                            hist)

@@ -47,3 +47,25 @@ def test_casadi_model_matches_ctjax(params):
         xn_c = np.asarray(cm.rk4(x, q[:18], u, 2 * u, 0.01)[0]).ravel()
         xn_j = np.asarray(ctjax.simulation.rk4_step(params, x, q[:18], u, 2 * u, 0.01)[0])
         assert np.abs(xn_c - xn_j).max() <= ROUND_OFF * (1 + np.abs(xn_j).max())
+
+
+def test_newton_euler_residuals_match_ctjax(params):
+    """``newton_euler`` (Newton–Euler projected by Kane's method, no mass matrix) gives
+    ``M q̈ + C q̇ + G`` and the constraint terms of ctjax's Euler–Lagrange model at a random,
+    not closed, state: two formulations of the same equations of motion."""
+    from ctjax.casadi_model import newton_euler
+
+    ne = newton_euler(params)
+    rng = np.random.default_rng(5)
+    q = np.asarray(ctjax.home_configuration(params, 0.35)) + 0.05 * rng.normal(size=24)
+    qd, qdd, lam = rng.normal(size=24), rng.normal(size=24), rng.normal(size=18)
+    f, Aqd, Atl, Aqdd, Adq, tau = (np.asarray(v).ravel() for v in ne(q, qd, qdd, lam))
+    A = np.asarray(ctjax.constraint_jacobian(params, q))
+    ref_tau = (np.asarray(ctjax.mass_matrix(params, q)) @ qdd
+               + np.asarray(ctjax.coriolis_vector(params, q, qd))
+               + np.asarray(ctjax.gravity_vector(params, q)))
+    for mine, ref in ((f, ctjax.constraint_residual(params, q)), (Aqd, A @ qd), (Atl, A.T @ lam),
+                      (Aqdd, A @ qdd), (Adq, ctjax.constraint_drift(params, q, qd)),
+                      (tau, ref_tau)):
+        ref = np.asarray(ref)
+        assert np.abs(mine - ref).max() <= ROUND_OFF * (1 + np.abs(ref).max())

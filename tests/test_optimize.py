@@ -171,36 +171,42 @@ def test_ipopt_on_ctjax_derivatives_reaches_its_optimum(params, goal, jax_soluti
     assert res.history["kinematics_ok"]
 
 
-def test_casadi_nlp_has_ctjax_continuity(params, goal):
-    """``ctjax.ipopt_casadi``'s constraints (its own SX model: Kane's reduced dynamics,
-    Newton forward kinematics) equal ctjax's continuity residuals at a point off the
-    solution, and its loop-closure rows vanish at closed node configurations."""
+@pytest.fixture(scope="module")
+def casadi_nlp(params):
+    """The lifted CasADi NLP of the small problem (Gauss–Newton Hessian), built once."""
     from ctjax.ipopt_casadi import CasadiIpopt
+
+    return CasadiIpopt(params, SMALL, hessian="gauss-newton")
+
+
+def test_casadi_nlp_has_ctjax_continuity(params, goal, casadi_nlp):
+    """``ctjax.ipopt_casadi``'s start, simulated in its own model (Newton–Euler residuals,
+    every RK4 stage's equations solved), meets every stage equation and RK4 update except at
+    the segments' ends, whose state rows equal ctjax's continuity residuals at a point far off
+    the solution."""
     from ctjax.optimize import continuity
 
     eff, nodes, xpn = initial_guess(params, SMALL, goal)
     eff = eff + 0.3 * np.random.default_rng(0).normal(size=eff.shape)
     c, _, ok = continuity(params, SMALL, nodes[0], nodes[-1], eff, nodes[1:-1], xpn[:-1])
-    nlp = CasadiIpopt(params, SMALL)
-    w = np.concatenate([np.asarray(a).reshape(-1) for a in (eff, nodes[1:-1], xpn[1:-1])])
-    pv = np.concatenate([np.asarray(nodes[0]), np.asarray(nodes[-1]), np.asarray(xpn[0])])
-    cont, clo = (np.asarray(v) for v in nlp._g(w, pv))
+    nlp = casadi_nlp
+    x_goal = np.asarray(nodes[-1])
+    w0 = nlp.start((eff, nodes, xpn), np.asarray(nodes[0]), x_goal)
+    g = np.asarray(nlp.constraints(w0, np.concatenate([np.asarray(nodes[0]), x_goal]))).ravel()
+    rows = g.reshape(SMALL.n_intervals * SMALL.steps_per_interval, -1)   # per step
+    m = SMALL.steps_per_interval
+    seg_end = rows[m - 1::m, -12:]                                       # x_node − Φ(...)
     assert bool(ok) and np.abs(np.asarray(c)).max() > 0.05   # far from feasible: a real check
     # two independent models and root finders: agreement to round-off of O(1) residuals
-    np.testing.assert_allclose(cont.reshape(SMALL.n_intervals, 12), np.asarray(c), rtol=0, atol=1e-12)
-    assert np.abs(clo).max() <= 1e-12
+    np.testing.assert_allclose(seg_end, -np.asarray(c), rtol=0, atol=1e-12)
+    others = np.delete(rows, np.s_[-12:], axis=1)
+    assert np.abs(others).max() <= 1e-12
 
 
-# about 60 IPOPT iterations at 2-3 s (CasADi's virtual machine evaluates the SX step's Jacobian)
-@pytest.mark.slow
-@pytest.mark.timeout(900)
-def test_casadi_ipopt_reaches_ctjax_optimum(params, goal, jax_solution):
-    """CasADi + IPOPT on its own transcription (``ctjax.ipopt_casadi``, Gauss–Newton Hessian)
-    from the benchmark's inverse-dynamics start ends at ctjax's minimiser."""
-    from ctjax.ipopt_casadi import CasadiIpopt
-
-    res = CasadiIpopt(params, SMALL, hessian="gauss-newton").solve(
-        np.asarray(goal), initial_guess(params, SMALL, goal))
+def test_casadi_ipopt_reaches_ctjax_optimum(params, goal, jax_solution, casadi_nlp):
+    """CasADi + IPOPT on its own lifted transcription (``ctjax.ipopt_casadi``, Gauss–Newton
+    Hessian) from the benchmark's inverse-dynamics start ends at ctjax's minimiser."""
+    res = casadi_nlp.solve(np.asarray(goal), initial_guess(params, SMALL, goal))
     _assert_baseline_at_ctjax_optimum(res, jax_solution)
 
 
