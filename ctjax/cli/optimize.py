@@ -28,6 +28,7 @@ are the deprecated spellings of --orientation and --horizon.)
 from __future__ import annotations
 
 import argparse
+import sys
 import time
 from pathlib import Path
 
@@ -120,7 +121,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 def _solve_jax(params, problem, xa_goal, args):
     from ctjax.optimize import compile_solver, initial_guess, prepare_solver
 
-    opts = SolverOptions(progress=not args.quiet, dynamics=args.dynamics, hessian=args.hessian,
+    # progress=False always: a program with host callbacks (jax.debug.print) is neither kept by
+    # the program store nor by XLA's cache, so every run would trace and compile it again; the
+    # trial lines are printed from the returned history instead
+    opts = SolverOptions(dynamics=args.dynamics, hessian=args.hessian,
                          **({} if args.max_iter is None else {"max_iter": args.max_iter}))
     t0 = time.perf_counter()
     ready = Background(prepare_solver, params, problem, opts, xa_goal)  # beside the start point
@@ -128,12 +132,20 @@ def _solve_jax(params, problem, xa_goal, args):
     ready.wait()
     solver = compile_solver(params, problem, opts, xa_goal, init)
     compile_s = time.perf_counter() - t0
+    if not args.quiet:
+        print(f"ctjax optimize: solving ({problem.n_intervals} intervals, at most "
+              f"{opts.max_iter} trial points)", file=sys.stderr, flush=True)
     t0 = time.perf_counter()
     res = jax.block_until_ready(solver(params, xa_goal, init))
     solve_s = time.perf_counter() - t0
     it = int(res.iterations)
     h = res.history
     hist = {k: np.asarray(getattr(h, k))[:int(res.evaluations)] for k in h._fields}
+    if not args.quiet:
+        for i in range(len(hist["cost"])):
+            print(f"trial {i:3d}  cost {hist['cost'][i]:.10e}  violation {hist['violation'][i]:.2e}  "
+                  f"|grad L| {hist['grad_norm'][i]:.2e}  step {hist['step'][i]:.2e}  "
+                  f"alpha {hist['alpha'][i]:.1e}")
     return dict(efforts=np.asarray(res.efforts), nodes=np.asarray(res.nodes),
                 cost=float(res.cost), violation=float(res.violation), iterations=it,
                 compile_s=compile_s, solve_s=solve_s, converged=bool(res.converged),

@@ -110,7 +110,9 @@ class SolverOptions:
     Lagrangian's gradient relative to ``1 + |∇E|``; ``tol_step``: or a step below this
     (relative to ``1 + |z|``); ``max_iter``: trial points (linearisations, the history
     length); ``damping0``: regularisation of the KKT matrix's primal block (relative);
-    ``progress``: print one line per trial; ``dynamics``: ``"fast"`` (:mod:`ctjax.fast`,
+    ``progress``: print one line per trial as it runs (host callbacks: neither the program
+    store nor XLA's disk cache keeps such a program, so each process compiles it again; the
+    returned ``history`` has the same rows); ``dynamics``: ``"fast"`` (:mod:`ctjax.fast`,
     the default) or ``"reference"`` (the paper's formulation) for every model evaluation
     of the solver: the start point, the rollouts and their Jacobians, the dense motion
     (:func:`ctjax.backend.backend`) — the same RK4 model to round-off
@@ -139,7 +141,7 @@ class SolverOptions:
     tol_stationarity: float = 1e-8
     tol_step: float = 1e-9
     damping0: float = 1e-10
-    progress: bool = False  # print one line per iteration (jax.debug.print)
+    progress: bool = False  # print one line per trial (jax.debug.print)
     dynamics: str = "fast"
     hessian: str = "gauss-newton"
     exact_below: float = 1e-3
