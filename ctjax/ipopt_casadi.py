@@ -57,7 +57,7 @@ class CasadiIpopt:
     limit per solve, s.  ``ipopt_options``: more IPOPT options (they override these).
 
     Attributes: ``sizes = (nu, nx, nz)`` (efforts, step states, stage variables in the decision
-    vector ``w = [U, S_1..S_{K-1}, Z_0..Z_{K-1}]`` of ``K`` steps), ``step_residual(v (360,),
+    vector ``w = [U, S_1..S_{K-1}, Z_0..Z_{K-1}]`` of ``K`` steps), ``step_residual(v (348,),
     ab (2,)) -> (324,)`` (one step's 4 × 78 stage equations and its 12 state rows, ``v =
     [x, x_next, U_k, U_k+1, z_1..z_4]``, ``ab`` the step's start and end as fractions of its
     interval), ``constraints(w, p) -> g``, ``build_s``.
