@@ -127,7 +127,11 @@ def configure(*, cache: bool = True, single_thread: bool = True, classic_emitter
     Call it once, before the first JAX computation; later calls change only the cache.
     """
     started = backend_started()
-    if single_thread or classic_emitters:
+    # already in effect: set before the backend started (an earlier call, or the user's
+    # environment), so a later call (the command line run in a test process) has nothing to say
+    in_effect = ((not single_thread or os.environ.get("PJRT_NPROC") == "1")
+                 and (not classic_emitters or _FUSION_FLAG in os.environ.get("XLA_FLAGS", "")))
+    if (single_thread or classic_emitters) and not (started and in_effect):
         if started:
             warnings.warn(
                 "ctjax.configure() came after JAX started its CPU backend, so the one-thread setting "

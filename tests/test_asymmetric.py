@@ -131,9 +131,9 @@ def _close(a, b, rtol, what):
 _W6, _W18, _W24 = (jnp.asarray(np.random.default_rng(k).normal(size=n)) for k, n in
                    ((1, 6), (2, 18), (3, 24)))
 _ref_fk = jax.jit(lambda p, xa, g: ctjax.forward_kinematics(p, xa, g))
-_ref_fd = jax.jit(virtual_work.forward_dynamics)
+_ref_fd = jax.jit(virtual_work.forward_dynamics_virtual_work)
 _ref_id = jax.jit(lambda p, q, v, a: reference_id.inverse_dynamics(p, q, v, a, "virtual-work"))
-_ref_reduced = jax.jit(virtual_work.reduced_model_fast)
+_ref_reduced = jax.jit(virtual_work.reduced_model_virtual_work)
 
 
 def _ref_xdot(p, x, u, guess):

@@ -37,7 +37,7 @@ def test_casadi_model_matches_ctjax(params):
             ref = np.asarray(ref)
             assert np.abs(mine - ref).max() <= ROUND_OFF * (1 + np.abs(ref).max())
         Mt, bias, _ = (np.asarray(v) for v in cm.reduced(q, xad))
-        red = ctjax.reduced_model_fast(params, q, xad)  # virtual work: another formulation
+        red = ctjax.reduced_model_virtual_work(params, q, xad)  # virtual work: another formulation
         assert np.abs(Mt - red.M_tilde).max() <= ROUND_OFF * np.abs(Mt).max()
         assert np.abs(bias.ravel() - red.bias).max() <= ROUND_OFF * (1 + np.abs(bias).max())
         eff_c = Mt @ xadd + bias.ravel()

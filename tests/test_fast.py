@@ -132,7 +132,7 @@ def fd_batch():
 
 def test_forward_dynamics_matches_reference(params, states, fd_batch):
     got = fd_batch(params, states["q"], states["xad"], states["eff"])
-    ref = jax.jit(jax.vmap(lambda q, v, e: virtual_work.forward_dynamics(params, q, v, e)))(
+    ref = jax.jit(jax.vmap(lambda q, v, e: virtual_work.forward_dynamics_virtual_work(params, q, v, e)))(
         states["q"], states["xad"], states["eff"])
     _close(got, ref, RTOL_DYN, "Ẍa")
     one = fast.forward_dynamics(params, states["q"][0], states["xad"][0], states["eff"][0])
@@ -143,7 +143,7 @@ def test_reduced_model_matches_reference(params, states):
     q, xad = states["q"][2], states["xad"][2]
     got = fast.reduced_model(params, q, xad)
     assert fast.reduced_model_fast is fast.reduced_model  # the former name, an alias
-    ref = virtual_work.reduced_model_fast(params, q, xad)
+    ref = virtual_work.reduced_model_virtual_work(params, q, xad)
     for name, a, b in zip(("M_tilde", "bias", "G_tilde"), got, ref, strict=True):
         _close(a, b, RTOL_DYN, name)
 

@@ -119,3 +119,36 @@ def test_a_command_that_loads_from_the_cache_prints_no_log_lines(tmp_path):
     assert runs[0].stdout == runs[1].stdout
     assert any(p.is_file() for p in (tmp_path / "cache").rglob("*")), "nothing was cached"
     assert runs[1].stderr == "", runs[1].stderr
+
+
+def test_configure_warns_only_when_its_settings_came_too_late():
+    """After JAX's backend started, ``configure()`` warns that its thread setting cannot apply,
+    unless an earlier call set it before the start: the command line run inside a configured
+    process (as the tests run it) has nothing to warn about."""
+    code = textwrap.dedent("""
+        import warnings, sys
+        import jax.numpy as jnp
+        import ctjax
+        from ctjax.runtime import RuntimeThreadsWarning
+        def warned():
+            with warnings.catch_warnings(record=True) as w:
+                warnings.simplefilter("always")
+                ctjax.configure(cache=False)
+            return any(issubclass(x.category, RuntimeThreadsWarning) for x in w)
+        if sys.argv[1] == "late":
+            jnp.ones(2).block_until_ready()      # the backend starts first
+            print(warned())
+        else:
+            first = warned()                     # before the start: applied
+            jnp.ones(2).block_until_ready()
+            print(first, warned())
+    """)
+    assert _python_args(code, "late") == "True"
+    assert _python_args(code, "early") == "False False"
+
+
+def _python_args(code: str, *args: str) -> str:
+    out = subprocess.run([sys.executable, "-c", code, *args], env=_clean_env(), capture_output=True,
+                         text=True, timeout=LIMIT_S)
+    assert out.returncode == 0, out.stderr[-3000:]
+    return out.stdout.strip()
