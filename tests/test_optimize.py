@@ -323,6 +323,28 @@ def test_unreachable_goal_has_clear_message(params):
         check_goal(params, tilted)
 
 
+def test_cli_ipopt_method_reaches_ctjax_optimum(tmp_path, jax_solution):
+    """``ctjax optimize --method ipopt`` (the lifted CasADi baseline) on the small problem
+    writes its outputs and reports ctjax's optimum, feasible, with IPOPT's history."""
+    import json
+
+    from ctjax.cli import main
+
+    out = tmp_path / "opt"
+    argv = ["optimize", "--method", "ipopt", "--quiet", "--horizon", str(SMALL.T),
+            "--intervals", str(SMALL.n_intervals), "--dt", str(SMALL.dt),
+            "--goal", *map(str, SMALL.goal_shift), "--orientation", *map(str, SMALL.goal_angles),
+            "--output", str(out)]
+    assert main(argv) == 0
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["method"] == "ipopt" and summary["hessian"] == "gauss-newton"
+    assert summary["feasible"] and summary["converged"], summary
+    ref = float(jax_solution.cost)
+    assert abs(summary["cost"] - ref) <= BASELINE_SAME_COST * ref, (summary["cost"], ref)
+    rows = (out / "history.csv").read_text().splitlines()
+    assert rows[0] == "iteration,cost,violation,grad_norm" and len(rows) == summary["iterations"] + 2
+
+
 def test_cli_unreachable_goal_writes_nothing(tmp_path, capsys):
     from ctjax.cli import main
 

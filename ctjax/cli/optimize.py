@@ -10,7 +10,8 @@ T1^2 + T2^2 + T3^2 + 0.01 (F1^2 + F2^2 + F3^2) (N m, N) with efforts piecewise l
 --method jax: ctjax's SQP solver (Gauss-Newton; with --hessian exact, Newton near the
 solution; the limits as a working set of equalities; a filter, Levenberg-Marquardt
 damping of rejected trials) on a multiple-shooting transcription, jit-compiled; --method ipopt: the same
-discretised problem with CasADi's Opti stack and IPOPT.
+discretised problem with CasADi and IPOPT (ctjax.ipopt_casadi: every RK4 stage's equations as
+constraints of one large sparse NLP).
 
 Writes to --output DIR: efforts.csv (t, T1..3, F1..3 at the nodes), motion.csv (every
 RK4 step: t, beta1..3, b1..3, their rates, the 18 passive coordinates), nodes.csv,
@@ -48,6 +49,7 @@ from ctjax.cli._common import (
     positive_int,
 )
 from ctjax.geometry import ACTIVE_NAMES, PASSIVE_NAMES
+from ctjax.ipopt_casadi import CASADI_HESSIANS
 from ctjax.io import check_output, write_json, write_table
 from ctjax.optimize import (
     SolverOptions,
@@ -95,10 +97,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help=f"b_i of the home start pose, m, within [b_min, b_max] (default {d.b_start})")
     p.add_argument("--method", choices=("jax", "ipopt"), default="jax",
                    help="ctjax's own solver (default) or CasADi + IPOPT")
-    p.add_argument("--ipopt-hessian", choices=("exact", "limited-memory"), default=None,
-                   help="with --method ipopt: CasADi's exact second derivatives (default) "
-                   "or IPOPT's L-BFGS approximation (much cheaper iterations on the full "
-                   "problem)")
+    p.add_argument("--ipopt-hessian", choices=CASADI_HESSIANS, default=None,
+                   help="with --method ipopt: the cost's Hessian only, as ctjax's default "
+                   "(gauss-newton, the default) or IPOPT's L-BFGS approximation")
     p.add_argument("--max-iter", type=positive_int, default=None,
                    help="iteration limit (ctjax: trial points, accepted or not, default "
                    "150; IPOPT: iterations, default 500)")
@@ -153,13 +154,13 @@ def _solve_jax(params, problem, xa_goal, args):
 
 
 def _solve_ipopt(params, problem, xa_goal, args):
-    from ctjax.ipopt_baseline import IpoptBaseline
+    from ctjax.ipopt_casadi import CasadiIpopt
 
     kw = {} if args.max_iter is None else {"max_iter": args.max_iter}
-    base = IpoptBaseline(params, problem, print_level=0 if args.quiet else 5,
-                         hessian=args.ipopt_hessian, **kw)
+    base = CasadiIpopt(params, problem, print_level=0 if args.quiet else 5,
+                       hessian=args.ipopt_hessian, **kw)
     r = base.solve(np.asarray(xa_goal))
-    hist = {k: np.asarray(v) for k, v in r.history.items()}
+    hist = {k: np.asarray(r.history[k]) for k in ("cost", "violation", "grad_norm")}
     return dict(efforts=r.efforts, nodes=r.nodes, cost=r.cost, violation=r.violation,
                 iterations=r.iterations, compile_s=r.build_s, solve_s=r.solve_s,
                 converged=bool(r.success and r.violation <= 1e-6), history=hist,
@@ -182,7 +183,7 @@ def run(args: argparse.Namespace) -> int:
         raise ValueError("--dynamics applies to --method jax only (IPOPT uses the CasADi model)")
     if args.method == "ipopt" and args.hessian is not None:
         raise ValueError("--hessian applies to --method jax only (use --ipopt-hessian)")
-    args.ipopt_hessian = args.ipopt_hessian or "exact"
+    args.ipopt_hessian = args.ipopt_hessian or "gauss-newton"
     args.dynamics = args.dynamics or "fast"
     args.hessian = args.hessian or "gauss-newton"
     check_steps("the horizon", args.horizon, args.dt)
