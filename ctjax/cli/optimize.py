@@ -49,8 +49,8 @@ from ctjax.cli._common import (
     positive_int,
 )
 from ctjax.geometry import ACTIVE_NAMES, PASSIVE_NAMES
-from ctjax.ipopt_casadi import CASADI_HESSIANS
 from ctjax.io import check_output, write_json, write_table
+from ctjax.ipopt_casadi import CASADI_HESSIANS
 from ctjax.optimize import (
     SolverOptions,
     TrajOptError,
