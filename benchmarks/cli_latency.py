@@ -44,8 +44,7 @@ COMMANDS: list[tuple[str, list[str]]] = [
     ("workspace", ["workspace", "--n", "8", "--output", "ws"]),
     ("export-mjcf", ["export-mjcf", "--output", "robot.xml"]),
     ("optimize (small)", ["optimize", "--goal", "0.01", "0.005", "-0.005", "--orientation", "0", "0.05", "0",
-                          "--horizon", "0.2", "--intervals", "4", "--dt", "0.025", "--output", "opt_small",
-                          "--quiet"]),
+                          "--horizon", "0.2", "--intervals", "4", "--dt", "0.025", "--output", "opt_small"]),
 ]
 _TIMINGS = re.compile(r"timings: trace ([\d.]+) s, lower ([\d.]+) s, xla ([\d.]+) s \((\d+) compiles\), "
                       r"cache loads ([\d.]+) s \((\d+) hits\)")
