@@ -43,11 +43,14 @@ from ctjax.ipopt_baseline import IpoptResult
 from ctjax.optimize import TrajOptProblem, effort_hessian, initial_guess, start_state
 from ctjax.params import Params
 
-__all__ = ["CASADI_HESSIANS", "CasadiIpopt", "STAGE_SIZE"]
+__all__ = ["BYTES_PER_STEP", "CASADI_HESSIANS", "CasadiIpopt", "STAGE_SIZE"]
 
 CASADI_HESSIANS = ("gauss-newton", "limited-memory")
 STAGE_SIZE = 78   # per RK4 stage: x_p 18, ẋ_p 18, q̈ 24, λ 18
 _STEP = 12 + 12 + 6 + 6 + 4 * STAGE_SIZE   # one step's inputs: x, x_next, U_k, U_k+1, 4 stages
+# Peak memory of a solve per RK4 step, rounded up: the NLP, its Jacobian and MUMPS's factors
+# (measured: 1.40 GB for 500 steps, 2.21 GB for 1000, about 0.6 GB of it the process)
+BYTES_PER_STEP = 2 * 2**20
 
 
 class CasadiIpopt:

@@ -272,6 +272,7 @@ BAD_NUMBERS = [
     (["optimize", "--horizon", "-1", "--output", "{O}"], "--horizon"),
     (["optimize", "--dt", "0", "--output", "{O}"], "--dt"),
     (["optimize", "--dt", "1e-12", "--output", "{O}"], "--dt"),
+    (["optimize", "--method", "ipopt", "--dt", "1e-4", "--output", "{O}"], "GiB"),
     (["optimize", "--intervals", "0", "--output", "{O}"], "--intervals"),
     (["optimize", "--intervals", "100000", "--horizon", "100", "--output", "{O}"], "--intervals"),
     (["optimize", "--intervals", "7", "--output", "{O}"], "--intervals"),

@@ -50,7 +50,7 @@ from ctjax.cli._common import (
 )
 from ctjax.geometry import ACTIVE_NAMES, PASSIVE_NAMES
 from ctjax.io import check_output, write_json, write_table
-from ctjax.ipopt_casadi import CASADI_HESSIANS
+from ctjax.ipopt_casadi import BYTES_PER_STEP, CASADI_HESSIANS
 from ctjax.optimize import (
     SolverOptions,
     TrajOptError,
@@ -187,6 +187,8 @@ def run(args: argparse.Namespace) -> int:
     args.dynamics = args.dynamics or "fast"
     args.hessian = args.hessian or "gauss-newton"
     check_steps("the horizon", args.horizon, args.dt)
+    if args.method == "ipopt":   # the lifted NLP holds every stage of every step
+        check_steps("the horizon with --method ipopt", args.horizon, args.dt, bytes_per_step=BYTES_PER_STEP)
     if kkt_bytes(args.intervals) > MAX_MEMORY_BYTES:
         raise ValueError(f"--intervals {args.intervals}: the solver's dense KKT system would take about "
                          f"{kkt_bytes(args.intervals) / 2**30:.3g} GiB, more than the limit of "
