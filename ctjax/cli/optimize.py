@@ -121,6 +121,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 def _solve_jax(params, problem, xa_goal, args):
     from ctjax.optimize import compile_solver, initial_guess, prepare_solver
+    from ctjax.optimize.solver import TRIAL_LINE
 
     # progress=False always: a program with host callbacks (jax.debug.print) is neither kept by
     # the program store nor by XLA's cache, so every run would trace and compile it again; the
@@ -144,9 +145,8 @@ def _solve_jax(params, problem, xa_goal, args):
     hist = {k: np.asarray(getattr(h, k))[:int(res.evaluations)] for k in h._fields}
     if not args.quiet:
         for i in range(len(hist["cost"])):
-            print(f"trial {i:3d}  cost {hist['cost'][i]:.10e}  violation {hist['violation'][i]:.2e}  "
-                  f"|grad L| {hist['grad_norm'][i]:.2e}  step {hist['step'][i]:.2e}  "
-                  f"alpha {hist['alpha'][i]:.1e}")
+            print(TRIAL_LINE.format(i=i, c=hist["cost"][i], v=hist["violation"][i], g=hist["grad_norm"][i],
+                                    st=hist["step"][i], a=hist["alpha"][i]))
     return dict(efforts=np.asarray(res.efforts), nodes=np.asarray(res.nodes),
                 cost=float(res.cost), violation=float(res.violation), iterations=it,
                 compile_s=compile_s, solve_s=solve_s, converged=bool(res.converged),

@@ -278,6 +278,12 @@ def _at_rejected(opts: SolverOptions, su: _Setup, s: _State):
             stat, jnp.array(False), s.W, damp, s.g, s.act)
 
 
+# One trial point's progress line (SolverOptions.progress; the command line prints the history
+# with it): i trial, c cost, v violation, g |grad L|, st step, a alpha
+TRIAL_LINE = ("trial {i:3d}  cost {c:.10e}  violation {v:.2e}  |grad L| {g:.2e}  "
+              "step {st:.2e}  alpha {a:.1e}")
+
+
 def _record(opts: SolverOptions, su: _Setup, s: _State, z, f, viol, stat, step) -> History:
     """The history with trial ``s.k``'s row filled (and printed with ``opts.progress``)."""
     nu = su.Hm.shape[0]
@@ -285,9 +291,7 @@ def _record(opts: SolverOptions, su: _Setup, s: _State, z, f, viol, stat, step) 
     h = s.hist
     cost = z[:nu] @ su.Hm @ z[:nu]
     if opts.progress:
-        jax.debug.print(
-            "trial {i:3d}  cost {c:.10e}  violation {v:.2e}  |grad L| {g:.2e}  "
-            "step {st:.2e}  alpha {a:.1e}", i=i, c=cost, v=viol, g=stat, st=step, a=s.alpha)
+        jax.debug.print(TRIAL_LINE, i=i, c=cost, v=viol, g=stat, st=step, a=s.alpha)
     return History(h.cost.at[i].set(cost), h.violation.at[i].set(viol),
                    h.grad_norm.at[i].set(stat), h.step.at[i].set(step),
                    h.alpha.at[i].set(s.alpha), h.merit.at[i].set(f))
