@@ -126,23 +126,23 @@ def configure(*, cache: bool = True, single_thread: bool = True, classic_emitter
 
     Call it once, before the first JAX computation; later calls change only the cache.
     """
-    started = backend_started()
-    # already in effect: set before the backend started (an earlier call, or the user's
-    # environment), so a later call (the command line run in a test process) has nothing to say
-    in_effect = ((not single_thread or os.environ.get("PJRT_NPROC") == "1")
-                 and (not classic_emitters or _FUSION_FLAG in os.environ.get("XLA_FLAGS", "")))
-    if (single_thread or classic_emitters) and not (started and in_effect):
-        if started:
-            warnings.warn(
-                "ctjax.configure() came after JAX started its CPU backend, so the one-thread setting "
-                "(PJRT_NPROC=1) and XLA flags no longer apply to this process; call it before the first "
-                "JAX computation, or set PJRT_NPROC=1 in the environment.",
-                RuntimeThreadsWarning,
-                stacklevel=2,
-            )
-        else:
-            if single_thread:
-                os.environ.setdefault("PJRT_NPROC", "1")
-            if classic_emitters and _FUSION_FLAG not in os.environ.get("XLA_FLAGS", ""):
-                os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + f" {_FUSION_FLAG}=false").strip()
+    if not (single_thread or classic_emitters):
+        pass
+    elif not backend_started():
+        if single_thread:
+            os.environ.setdefault("PJRT_NPROC", "1")
+        if classic_emitters and _FUSION_FLAG not in os.environ.get("XLA_FLAGS", ""):
+            os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + f" {_FUSION_FLAG}=false").strip()
+    elif not ((not single_thread or os.environ.get("PJRT_NPROC") == "1")
+              and (not classic_emitters or _FUSION_FLAG in os.environ.get("XLA_FLAGS", ""))):
+        # too late, and not already in effect (an earlier call or the user's environment set
+        # them before the backend started: then a later call, such as the command line run in
+        # a configured process, has nothing to say)
+        warnings.warn(
+            "ctjax.configure() came after JAX started its CPU backend, so the one-thread setting "
+            "(PJRT_NPROC=1) and XLA flags no longer apply to this process; call it before the first "
+            "JAX computation, or set PJRT_NPROC=1 in the environment.",
+            RuntimeThreadsWarning,
+            stacklevel=2,
+        )
     return enable_compilation_cache() if cache else None

@@ -43,9 +43,9 @@ def _clean_env(**extra: str) -> dict[str, str]:
     return env | extra
 
 
-def _python(code: str, **env: str) -> str:
-    out = subprocess.run([sys.executable, "-c", code], env=_clean_env(**env), capture_output=True, text=True,
-                         timeout=LIMIT_S)
+def _python(code: str, *args: str, **env: str) -> str:
+    out = subprocess.run([sys.executable, "-c", code, *args], env=_clean_env(**env), capture_output=True,
+                         text=True, timeout=LIMIT_S)
     assert out.returncode == 0, out.stderr[-3000:]
     return out.stdout.strip()
 
@@ -143,12 +143,6 @@ def test_configure_warns_only_when_its_settings_came_too_late():
             jnp.ones(2).block_until_ready()
             print(first, warned())
     """)
-    assert _python_args(code, "late") == "True"
-    assert _python_args(code, "early") == "False False"
+    assert _python(code, "late") == "True"
+    assert _python(code, "early") == "False False"
 
-
-def _python_args(code: str, *args: str) -> str:
-    out = subprocess.run([sys.executable, "-c", code, *args], env=_clean_env(), capture_output=True,
-                         text=True, timeout=LIMIT_S)
-    assert out.returncode == 0, out.stderr[-3000:]
-    return out.stdout.strip()
