@@ -48,6 +48,10 @@ __all__ = ["BYTES_PER_STEP", "CASADI_HESSIANS", "CasadiIpopt", "STAGE_SIZE"]
 CASADI_HESSIANS = ("gauss-newton", "limited-memory")
 STAGE_SIZE = 78   # per RK4 stage: x_p 18, ẋ_p 18, q̈ 24, λ 18
 _STEP = 12 + 12 + 6 + 6 + 4 * STAGE_SIZE   # one step's inputs: x, x_next, U_k, U_k+1, 4 stages
+# The stage's unknowns and equations in block-triangular order: x_p (loop constraints), ẋ_p
+# (velocity constraints), (q̈, λ) (dynamics and acceleration constraints)
+_BLOCKS = (slice(0, 18), slice(18, 36), slice(36, STAGE_SIZE))
+_QDD_ACTUATED = slice(36 + 18, 36 + 24)   # Ẍa within a stage's unknowns
 # Peak memory of a solve per RK4 step, rounded up: the NLP, its Jacobian and MUMPS's factors
 # (measured: 1.40 GB for 500 steps, 2.21 GB for 1000, about 0.6 GB of it the process)
 BYTES_PER_STEP = 2 * 2**20
@@ -104,13 +108,13 @@ class CasadiIpopt:
         self.step_residual = ca.Function("step_residual", [v, ab], [r], {"cse": True})
         Jl = ca.jacobian(r, v)
         step_jac = ca.Function("step_jacobian", [v, ab], [Jl.nz[:]], {"cse": True})
-        # the start's stage solve: residual and the three diagonal blocks of ∂r/∂z (the
-        # equations are block triangular in x_p, ẋ_p, (q̈, λ))
+        # the start's stage solve: the equations are block triangular in x_p, ẋ_p and (q̈, λ);
+        # per block its rows and their Jacobian in its own unknowns, over all segments at once
         xs1, z1, uu = ca.SX.sym("xs", 12), ca.SX.sym("z", STAGE_SIZE), ca.SX.sym("u", 6)
-        rs1, ks1 = stage(xs1, z1, uu)
-        self._stage = ca.Function("stage", [xs1, z1, uu], [
-            rs1, ks1, ca.jacobian(rs1[0:18], z1[0:18]), ca.jacobian(rs1[18:36], z1[18:36]),
-            ca.jacobian(rs1[36:78], z1[36:78])], {"cse": True}).map(n)
+        rs1, _ = stage(xs1, z1, uu)
+        self._blocks = tuple(
+            ca.Function("stage_block", [xs1, z1, uu], [rs1[b], ca.jacobian(rs1[b], z1[b])],
+                        {"cse": True}).map(n) for b in _BLOCKS)
 
         # ---- decision vector and the gather of every step's inputs from [w; p]
         nu, nx, nz = 6 * (n + 1), 12 * (K - 1), 4 * STAGE_SIZE * K
@@ -121,8 +125,8 @@ class CasadiIpopt:
         state_col = lambda i: nu + 12 * (i - 1)   # noqa: E731  (S_i, 1 <= i <= K-1)
         col = np.empty((_STEP, K), dtype=np.int64)   # the column in w of each step input, -1: in p
         ramp = np.arange(12)[:, None]
-        col[:12] = np.where(j >= 1, state_col(j), -1) + np.where(j >= 1, ramp, 0)
-        col[12:24] = np.where(j + 1 <= K - 1, state_col(j + 1), -1) + np.where(j + 1 <= K - 1, ramp, 0)
+        col[:12] = np.where(j >= 1, state_col(j) + ramp, -1)
+        col[12:24] = np.where(j + 1 <= K - 1, state_col(j + 1) + ramp, -1)
         col[24:30] = 6 * k + np.arange(6)[:, None]
         col[30:36] = 6 * (k + 1) + np.arange(6)[:, None]
         col[36:] = nu + nx + 4 * STAGE_SIZE * j + np.arange(4 * STAGE_SIZE)[:, None]
@@ -173,26 +177,26 @@ class CasadiIpopt:
 
     def _stage_solve(self, xs, z, u, tol=1e-13, max_iter=30):
         """Every segment's stage at states ``xs`` (n, 12), efforts ``u`` (n, 6), from the
-        guesses ``z`` (n, 78): Newton on the loop constraints, then the passive velocities and
-        ``(q̈, λ)`` (linear).  Returns ``z`` and the state derivatives (n, 12)."""
+        guesses ``z`` (n, 78): Newton on the loop constraints, then one step each for the
+        passive velocities and ``(q̈, λ)`` (linear in them).  Returns ``z`` and the state
+        derivatives ``[Ẋa, Ẍa]`` (n, 12)."""
         z = z.copy()
-        args = lambda: (xs.T, z.T, u.T)   # noqa: E731
+
+        def newton_step(k):   # one Newton step on block k; returns its residual before it
+            r, J = (np.asarray(a) for a in self._blocks[k](xs.T, z.T, u.T))
+            nb = r.shape[0]
+            J = J.reshape(nb, -1, nb).transpose(1, 0, 2)   # (n, nb, nb)
+            z[:, _BLOCKS[k]] -= np.linalg.solve(J, r.T[..., None])[..., 0]
+            return np.abs(r).max()
+
         for _ in range(max_iter):
-            r, _, Jx, _, _ = self._stage(*args())
-            r = np.asarray(r)[:18].T
-            if np.abs(r).max() <= tol:
+            if newton_step(0) <= tol:
                 break
-            Jx = np.asarray(Jx).reshape(18, -1, 18).transpose(1, 0, 2)   # (n, 18, 18)
-            z[:, :18] -= np.linalg.solve(Jx, r[..., None])[..., 0]
         else:
             raise RuntimeError("CasadiIpopt.start: forward kinematics did not converge")
-        for rows, blk in ((slice(18, 36), 3), (slice(36, 78), 4)):
-            out = self._stage(*args())
-            r = np.asarray(out[0])[rows].T
-            nb = r.shape[1]
-            J = np.asarray(out[blk]).reshape(nb, -1, nb).transpose(1, 0, 2)
-            z[:, rows] -= np.linalg.solve(J, r[..., None])[..., 0]
-        return z, np.asarray(self._stage(*args())[1]).T
+        newton_step(1)
+        newton_step(2)
+        return z, np.concatenate([xs[:, 6:], z[:, _QDD_ACTUATED]], axis=1)
 
     def start(self, init, x_start, x_goal) -> np.ndarray:
         """The decision vector of ``init = (efforts (N+1, 6), nodes (N+1, 12), xp_nodes (N+1,
