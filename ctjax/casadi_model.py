@@ -70,6 +70,14 @@ def _vee(S):
     return ca.vertcat(W[2, 1], W[0, 2], W[1, 0])
 
 
+def _rates(R, com, Ib, q, qd):
+    """A body's COM velocity ``v``, angular velocity ``ω`` (world frame, ``skew(ω) = ṘRᵀ``) and
+    world inertia ``R I Rᵀ`` along ``q̇``."""
+    v = ca.jtimes(com, q, qd)
+    Rdot = ca.reshape(ca.jtimes(ca.reshape(R, 9, 1), q, qd), 3, 3)
+    return v, _vee(Rdot @ R.T), R @ ca.DM(Ib) @ R.T
+
+
 def _numbers(params: Params):
     """``(scalars, inertias)``: the parameters as Python floats and 3×3 arrays."""
     values = {k: np.asarray(v, dtype=float) for k, v in params.to_dict().items()}
@@ -96,12 +104,9 @@ def newton_euler(params: Params) -> ca.Function:
     Rs, coms, masses, inertias, f = CasadiModel._bodies(P, I, q)
     tau = ca.SX.zeros(24)
     for R, com, m, Ib in zip(Rs, coms, masses, inertias, strict=True):
-        v = ca.jtimes(com, q, qd)
-        Rdot = ca.reshape(ca.jtimes(ca.reshape(R, 9, 1), q, qd), 3, 3)
-        w = _vee(Rdot @ R.T)
+        v, w, Iw = _rates(R, com, Ib, q, qd)
         a = ca.jtimes(v, q, qd) + ca.jtimes(com, q, qdd)
         alpha = ca.jtimes(w, q, qd) + ca.jtimes(w, qd, qdd)
-        Iw = R @ ca.DM(Ib) @ R.T
         force = m * a + ca.vertcat(0, m * P["g"], 0)
         torque = Iw @ alpha + ca.cross(w, Iw @ w)
         tau = tau + ca.jtimes(com, q, force, True) + ca.jtimes(w, qd, torque, True)
@@ -139,10 +144,7 @@ class CasadiModel:
         Tk = 0
         U = 0
         for R, com, m, Ib in zip(Rs, coms, masses, inertias, strict=True):
-            v = ca.jtimes(com, q, qd)
-            Rdot = ca.reshape(ca.jtimes(ca.reshape(R, 9, 1), q, qd), 3, 3)
-            w = _vee(Rdot @ R.T)
-            Iw = R @ ca.DM(Ib) @ R.T
+            v, w, Iw = _rates(R, com, Ib, q, qd)
             Tk = Tk + 0.5 * m * ca.dot(v, v) + 0.5 * ca.dot(w, Iw @ w)
             U = U + m * P["g"] * com[1]
         M = ca.hessian(Tk, qd)[0]
