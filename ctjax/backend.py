@@ -65,7 +65,9 @@ class Backend(NamedTuple):
       law, its first slope ``K1`` carried in and the next one returned
       (:func:`ctjax.integrators.rk4_carried`); the efforts at stage time ``t_`` and state
       ``x_`` (12,) are ``efforts_row(t_, x_, d)`` with ``d`` row ``i`` of ``data`` (leading
-      axes ``data_axes``, ``None`` where shared); ``deps`` what ``efforts_row`` reads.
+      axes ``data_axes``, ``None`` where shared); ``deps`` what ``efforts_row`` reads;
+      keyword ``params_axis``: ``0`` for one robot per row (:func:`ctjax.stack_params`),
+      ``None`` (default) for one shared robot.
       ``W`` is the backend's warm start, from ``warm_rows(XP (B, 18), X)``, its passive
       coordinates ``warm_xp(W)`` (B, 18).  Returns ``(X_next, K_next, W_next, converged (B,))``;
       ``h = 0`` gives the slope and the loop closure at ``X``;
@@ -188,17 +190,19 @@ def _rk4_interval_batch(params: Params, x, xp_guess, u0, u1, dt, steps):
     return jax.vmap(one)(x, xp_guess, u0, u1)
 
 
-def _rk4_carried_rows_vmapped(params, X, K1, W, t, h, efforts_row, data, data_axes, deps):
+def _rk4_carried_rows_vmapped(params, X, K1, W, t, h, efforts_row, data, data_axes, deps,
+                              params_axis=None):
     """``rk4_carried_rows`` of the reference: ``vmap`` of the unbatched step (``W`` is ``XP``)."""
-    def one(x, k1, xp, d):
-        return rk4_carried(_derivative(params, _state_derivative),
+    def one(p, x, k1, xp, d):
+        return rk4_carried(_derivative(p, _state_derivative),
                            lambda c, xs: efforts_row(t + c * h, xs, d), x, k1, xp, h,
-                           deps=(params, t, h, deps))
+                           deps=(p, t, h, deps))
 
-    return jax.vmap(one, in_axes=(0, 0, 0, data_axes))(X, K1, W, data)
+    return jax.vmap(one, in_axes=(params_axis, 0, 0, 0, data_axes))(params, X, K1, W, data)
 
 
-def _rk4_carried_rows_fast(params, X, K1, W, t, h, efforts_row, data, data_axes, deps):
+def _rk4_carried_rows_fast(params, X, K1, W, t, h, efforts_row, data, data_axes, deps,
+                           params_axis=None):
     """``rk4_carried_rows`` by :func:`ctjax.fast.rk4_carried_rows`: the batch as its last axis,
     about twice as fast as ``vmap`` of the unbatched step (whose batch-first layout leaves XLA
     tiny inner loops of 3 legs)."""
@@ -206,7 +210,8 @@ def _rk4_carried_rows_fast(params, X, K1, W, t, h, efforts_row, data, data_axes,
         return jax.vmap(lambda x_, d: efforts_row(t + c * h, x_, d), in_axes=(0, data_axes))(
             xs, data)
 
-    return fast.rk4_carried_rows(params, X, K1, W, inputs, h, deps=(t, h, deps))
+    return fast.rk4_carried_rows(params, X, K1, W, inputs, h, deps=(t, h, deps),
+                                 params_axis=params_axis)
 
 
 def _reference_reduced_model(params, q, xad):

@@ -212,6 +212,23 @@ def test_batched_and_chunked_equal_one_at_a_time(table, start, batch4):
     assert np.asarray(chunked.status).tolist() == [S.STATUS_OK] * 4
 
 
+def test_different_robots_in_one_batch_equal_each_alone(params_other, table, start, batch4):
+    """Stacked ``Params`` that differ in every number (lengths, radii, masses, COMs, inertias)
+    run in the batch layout with each robot's numbers along its own column: every row equals
+    its robot simulated as a batch of its own (one shared robot, where the numbers are
+    scalars): ROUNDOFF.  A number read from another row, or an inertia transposed, fails."""
+    _, x0, U, _ = batch4
+    robots = (params_other, _params())
+    kw = dict(dt=DT_COARSE[0], n_steps=8, max_steps=MAX_STEPS, xp0=start[1])
+    both = S.simulate(ctjax.stack_params(list(robots)), (table[0], U[:2]), x0=x0[:2], **kw)
+    for i, p in enumerate(robots):
+        alone = S.simulate(p, (table[0], U[:2]), x0=x0[:2], **kw)
+        np.testing.assert_allclose(both.x[i], alone.x[i], rtol=0, atol=ROUNDOFF)
+        np.testing.assert_allclose(both.xp[i], alone.xp[i], rtol=0, atol=ROUNDOFF)
+        assert int(both.status[i]) == S.STATUS_OK
+    assert float(jnp.max(jnp.abs(both.x[0] - both.x[1]))) > 1e-3  # the robots do differ
+
+
 def test_nearby_input_sizes_share_one_program(params, table, start):
     """Horizons and effort tables of nearby lengths (the same size class) run one compiled
     program, padded and trimmed, and the trimmed result is the unpadded rollout's (the same

@@ -251,6 +251,14 @@ def _rows_to_cols(*arrays):
     return tuple(jnp.asarray(a, dtype=jnp.float64).T for a in arrays)
 
 
+def _params_to_cols(params):
+    """One robot per row (every ``Params`` leaf with a leading axis B) → one per column: the
+    axis moved last (a scalar becomes (B,), an inertia (3, 3, B)), where it broadcasts against
+    the batch-last arrays as a shared robot's numbers do.  The same arithmetic per column as a
+    ``vmap`` over robots, in the fast path's layout (about twice as fast)."""
+    return jax.tree.map(lambda a: jnp.moveaxis(jnp.asarray(a, jnp.float64), 0, -1), params)
+
+
 # Columns per chunk of a large batch: the hundreds of (…, B) intermediates of one chunk
 # stay in cache (a large batch otherwise runs memory-bound).
 CHUNK = 256

@@ -123,7 +123,7 @@ def _masses_inertias(params: Params):
     dynamics), which the forward dynamics' derivative rule relies on.
     """
     def sym(I):
-        return 0.5 * (I + jnp.swapaxes(I, -1, -2))
+        return 0.5 * (I + jnp.swapaxes(I, 0, 1))  # (3, 3), or (3, 3, B) for per-column params
 
     return {b.name: (getattr(params, b.mass), sym(getattr(params, b.inertia))) for b in robot.BODIES}
 

@@ -11,7 +11,7 @@ import jax.numpy as jnp
 from jax import lax
 
 from ctjax._api import public
-from ctjax.fast._algebra import _col, _f64, _in_chunks, _rows_to_cols
+from ctjax.fast._algebra import _col, _f64, _in_chunks, _params_to_cols, _rows_to_cols
 from ctjax.fast.dynamics import _forward_dynamics_rates
 from ctjax.fast.kinematics import _forward_kinematics
 from ctjax.integrators import interval_inputs, linear_inputs, rk4, rk4_carried, rk4_steps
@@ -186,14 +186,19 @@ def warm_xp(w: _Warm) -> jax.Array:
 
 
 def rk4_carried_rows(params: Params, x: jax.Array, k1: jax.Array, w: _Warm, inputs,
-                     h: float | jax.Array, deps=()):
+                     h: float | jax.Array, deps=(), params_axis: int | None = None):
     """One RK4 step of every row with its first slope carried in
     (:func:`ctjax.integrators.rk4_carried`): ``x``, ``k1`` (B, 12), ``w`` from
     :func:`warm_rows` (or the previous step), ``inputs(c, xs) -> (B, 6)`` the efforts at
     fraction ``c`` of the step at stage states ``xs`` (B, 12).  Returns ``(x_next (B, 12),
     k_next (B, 12), w_next, converged (B,))``; ``x_next`` equals :func:`rk4_law_batch`'s to
-    round-off, with one kinematics solve per step fewer."""
+    round-off, with one kinematics solve per step fewer.  ``params_axis=0``: ``params`` holds
+    one robot per row (:func:`ctjax.stack_params`, leading axis B)."""
     x, k1 = _f64(x, k1)
+    if params_axis is not None:
+        if params_axis != 0:
+            raise ValueError(f"params_axis must be 0 or None, got {params_axis}")
+        params = _params_to_cols(params)
     xn, kn, wn, ok = rk4_carried(lambda xs, u, w_: _state_derivative(params, xs, u, w_),
                                  lambda c, xs: inputs(c, xs.T).T, x.T, k1.T,
                                  jax.tree.map(lambda a: a.T, w), h, deps=(params, deps))

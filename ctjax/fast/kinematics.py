@@ -190,7 +190,7 @@ def _geometry(params: Params, c: _Cfg) -> _Geo:
 def _base_points(params: Params):
     """``A_i = Ry(γ_i) [0, h_s, r_o]`` (Eq. 1), V3 over legs."""
     x, y, z = _leg_point(params, "A")
-    return (x, jnp.broadcast_to(y, (3, 1)), z)
+    return (x, y + jnp.zeros((3, 1)), z)  # (3, 1), or (3, B) for per-column params
 
 
 def _residuals(params: Params, g: _Geo):

@@ -205,24 +205,17 @@ def _single_rollout(feedback, max_steps, block, cond_max, dynamics):
 @functools.cache
 def _batched_rollout(axes: tuple, feedback, max_steps, block, cond_max, dynamics):
     """The batch as one rollout of B rows (every step of all rows at once, the fast path's
-    batch layout); a parameter sweep (batched ``Params``) ``vmap``s the one-trajectory
-    rollout instead."""
+    batch layout), with one shared robot or one per row (batched ``Params``, a parameter
+    sweep)."""
     kw = dict(feedback=feedback, max_steps=max_steps, block=block, cond_max=cond_max,
-              dynamics=dynamics)
+              dynamics=dynamics, params_axis=axes[0])
     key = (axes, feedback, max_steps, block, cond_max, dynamics)  # a feedback law's closure: plain jit
-    if axes[0] is None:
-        def rows(params, x0, xp0, table_u, fb_args, table_t, dt, n_steps, t0):
-            return rollout_rows(params, x0, xp0, table_t, (table_u, fb_args), axes[3:], dt,
-                                n_steps, t0, **kw)
 
-        return stored(rows, name="rollout", key=key)
+    def rows(params, x0, xp0, table_u, fb_args, table_t, dt, n_steps, t0):
+        return rollout_rows(params, x0, xp0, table_t, (table_u, fb_args), axes[3:], dt,
+                            n_steps, t0, **kw)
 
-    def one(params, x0, xp0, table_u, fb_args, table_t, dt, n_steps, t0):
-        return rollout(params, x0, xp0, table_t, table_u, dt, n_steps, fb_args, t0, **kw)
-
-    out_axes = SimulationResult(None, 0, 0, 0, 0, 0, 0, 0)
-    return stored(jax.vmap(one, in_axes=(*axes, None, None, None, None), out_axes=out_axes),
-                  name="rollout_params", key=key)
+    return stored(rows, name="rollout" if axes[0] is None else "rollout_params", key=key)
 
 
 def run_chunks(fn, plan: ChunkPlan, B: int, batched_args: list, axes: tuple, shared: tuple,

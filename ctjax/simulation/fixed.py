@@ -73,10 +73,12 @@ def rollout(
 
 
 def rollout_rows(params, x0, xp0, table_t, data, data_axes, dt, n_steps, t0, *, feedback,
-                 max_steps, block, cond_max, dynamics):
+                 max_steps, block, cond_max, dynamics, params_axis=None):
     """:func:`rollout` of a batch of rows: ``x0`` (B, 12), ``xp0`` (B, 18); ``data =
-    (table_u, fb_args)`` per row along ``data_axes`` (``None``: shared).  One step of all
-    rows at a time (``Backend.rk4_carried_rows``); a row that fails is frozen, the others go on.
+    (table_u, fb_args)`` per row along ``data_axes`` (``None``: shared); ``params`` one robot
+    for all rows (``params_axis=None``) or one per row (``params_axis=0``, leading axis B,
+    :func:`ctjax.stack_params`).  One step of all rows at a time
+    (``Backend.rk4_carried_rows``); a row that fails is frozen, the others go on.
 
     The scan's first step has length 0: it closes the loop at ``x0`` (``xp0`` may be only a
     guess, so row 0 is exact too) and computes the first slope, so that the loop body is the
@@ -98,8 +100,9 @@ def rollout_rows(params, x0, xp0, table_t, data, data_axes, dt, n_steps, t0, *, 
 
         def advance(_):
             x1, k1n, w1, ok = be.rk4_carried_rows(params, x, k1, w, t0 + jnp.maximum(k, 0) * dt, h,
-                                                  row_efforts, data, data_axes, deps)
-            s = classify(params, be, x1, be.warm_xp(w1), ok, cond_max)
+                                                  row_efforts, data, data_axes, deps,
+                                                  params_axis=params_axis)
+            s = classify(params, be, x1, be.warm_xp(w1), ok, cond_max, params_axis)
             good = active & (s == STATUS_OK)
             # Freeze a failed trajectory at its last good state: no NaN flows onwards.
             keep = lambda new, old: jnp.where(good[:, None], new, old)  # noqa: E731
@@ -124,6 +127,7 @@ def rollout_rows(params, x0, xp0, table_t, data, data_axes, dt, n_steps, t0, *, 
     rows = jnp.arange(n_rows)
     valid = rows < taken[:, None]  # row 0 is valid when the closure at x0 passed the screen
     k_stop = jnp.maximum(taken - 1, 0)
-    res = jax.vmap(jax.vmap(lambda xp, x: loop_residual_norm(params, be, xp, x[:6])))(XP, X)
+    res = jax.vmap(lambda p, XPi, Xi: jax.vmap(lambda xp, x: loop_residual_norm(p, be, xp, x[:6]))(XPi, Xi),
+                   in_axes=(params_axis, 0, 0))(params, XP, X)
     t = t0 + rows * dt
     return SimulationResult(t, X, XP, res, valid, status, t0 + k_stop * dt, k_stop)

@@ -18,9 +18,10 @@ from ctjax.simulation.result import STATUS_KINEMATICS, STATUS_NONFINITE, STATUS_
 __all__ = ["classify", "singular", "inverse_frobenius", "loop_residual_norm"]
 
 
-def classify(params, be: Backend, x1, xp1, converged, cond_max):
+def classify(params, be: Backend, x1, xp1, converged, cond_max, params_axis=None):
     """Status of candidate step results, rows ``x1`` (B, 12), ``xp1`` (B, 18), ``converged``
-    (B,): the first failure reason that applies, per row."""
+    (B,): the first failure reason that applies, per row.  ``params_axis``: ``0`` when
+    ``params`` has one robot per row (leading axis B), ``None`` when shared."""
     # A status carries no derivative: keep the SVD of J_p out of every JVP/VJP.
     params, x1, xp1 = jax.lax.stop_gradient((params, x1, xp1))
     finite = jnp.all(jnp.isfinite(x1), axis=1) & jnp.all(jnp.isfinite(xp1), axis=1)
@@ -28,15 +29,16 @@ def classify(params, be: Backend, x1, xp1, converged, cond_max):
     if cond_max is None:
         near = jnp.zeros_like(finite)
     else:
-        near = singular(params, be, q1, cond_max)
+        near = singular(params, be, q1, cond_max, params_axis)
     return jnp.where(
         ~finite, STATUS_NONFINITE,
         jnp.where(~converged, STATUS_KINEMATICS,
                   jnp.where(near, STATUS_SINGULAR, STATUS_OK)))
 
 
-def singular(params, be: Backend, q, cond_max):
-    """``cond(J_p) >= cond_max`` (or not finite) per row of ``q`` (B, 24).
+def singular(params, be: Backend, q, cond_max, params_axis=None):
+    """``cond(J_p) >= cond_max`` (or not finite) per row of ``q`` (B, 24) (``params_axis``
+    as in :func:`classify`).
 
     ``cond₂(J) <= ‖J‖_F ‖J⁻¹‖_F`` (at most 18·cond₂ for 18×18), so a row whose bound is
     below ``cond_max`` is not singular; the singular values are computed only when some
@@ -46,7 +48,7 @@ def singular(params, be: Backend, q, cond_max):
     so the bound's inverse is plain JAX (:func:`inverse_frobenius`) and the SVD runs
     one matrix per call.
     """
-    J = jax.vmap(lambda q_: be.jacobian_p(params, q_))(q)
+    J = jax.vmap(be.jacobian_p, in_axes=(params_axis, 0))(params, q)
     bound = jnp.linalg.norm(J, axis=(1, 2)) * inverse_frobenius(J)
     near = ~(bound < cond_max)
 
