@@ -118,10 +118,14 @@ def make_problem(batch: int, seed: int = 0, horizon: float = 1.0, sample_dt: flo
         n = int(round(horizon / FF_DT))
         t = np.linspace(0.0, n * FF_DT, 2 * n + 1)  # knots and their midpoints
         s = sample("eq42", t)
-        idr = ctjax.inverse_dynamics_path(paper, s.xa, s.xad, s.xadd)
-    if not bool(np.all(idr.converged)):
+        sols = ctjax.follow_path(paper, s.xa)
+        # one row per call (lax.map), not vmap: vmapped reference solves are batched LAPACK
+        # calls, which can hang in this multi-device process (docs/known-issues.md)
+        u = jax.jit(lambda q, v, a: jax.lax.map(
+            lambda r: ctjax.inverse_dynamics(paper, *r)[0], (q, v, a)))(sols.q, s.xad, s.xadd)
+    if not bool(np.all(sols.converged)):
         raise RuntimeError("Eq. 42 does not assemble")
-    u = np.asarray(idr.efforts)
+    u = np.asarray(u)
     spline = CubicSpline(t[::2], u[::2], axis=0, bc_type="not-a-knot")
     ff_error = float(np.max(np.abs(spline(t[1::2]) - u[1::2]) / np.abs(u).max(0)))
     ff = (FF_DT, np.asarray(spline.c))
@@ -139,7 +143,8 @@ def make_problem(batch: int, seed: int = 0, horizon: float = 1.0, sample_dt: flo
     if not bool(np.all(sol.converged)):
         raise RuntimeError("an initial state does not assemble")
     q0 = np.asarray(sol.q)
-    qd0 = np.asarray(jax.jit(jax.vmap(lambda q, v: ctjax.null_space(params, q) @ v))(sol.q, jnp.asarray(xad)))
+    qd0 = np.asarray(jax.jit(lambda q, v: jax.lax.map(lambda r: ctjax.null_space(params, r[0]) @ r[1], (q, v)))(
+        sol.q, jnp.asarray(xad)))
     return Problem(params, m_Q, np.concatenate([xa, xad], 1), q0, qd0, np.asarray(Kp), np.asarray(Kd),
                    ff, horizon, sample_dt, ff_error)
 
@@ -203,9 +208,9 @@ def _mesh():
 
 
 # Both ctjax integrators run with cond_max=None, no singularity screen (MuJoCo has none; the
-# batch stays far from singular, and every step's kinematics is still checked): with batched
-# Params the trajectories are vmapped, and the screen's SVD then becomes a batched LAPACK call,
-# which can deadlock in a process with several CPU devices (docs/known-issues.md).
+# batch stays far from singular, and every step's kinematics is still checked).  The adaptive
+# rollout is vmapped over the trajectories, where the screen's SVD would become a batched LAPACK
+# call, which can deadlock in a process with several CPU devices (docs/known-issues.md).
 def ctjax_fixed(problem: Problem, dt: float, pb=None) -> dict:
     """ctjax RK4 at step ``dt`` (s) over all CPU devices (``ctjax.simulate`` with batched
     ``Params``): ``{samples, seconds, ok}``, seconds the call's wall time (the first call at a
@@ -499,7 +504,7 @@ def unreachable(points, levels=LEVELS) -> list:
 
 # ------------------------------------------------------------------ the run
 CONFIGS = {
-    "full": {"batch": 1024, "error_rows": 64, "rk4_dt_ms": [5, 2, 1], "rtols": [1e-3, 1e-5, 1e-7],
+    "full": {"batch": 1024, "error_rows": 64, "rk4_dt_ms": [10, 5, 2, 1], "rtols": [1e-3, 1e-5, 1e-7],
              "ref_rtol": 1e-11, "ref_atol": 1e-11,
              "mujoco": {"RK4": [10, 5, 2, 1, 0.5], "implicitfast": [2, 1, 0.5]},
              "scan_batch": 16, "scan_dt_ms": [1], "pin_rows": 3, "pin_dt_ms": 0.1},

@@ -1,5 +1,5 @@
-"""The batched front end :func:`simulate`: ``vmap`` over initial states, inputs and
-``Params`` (:func:`ctjax.stack_params`), optionally sharded over devices
+"""The batched front end :func:`simulate`: one rollout of B rows over initial states, inputs
+and ``Params`` (:func:`ctjax.stack_params`), optionally sharded over devices
 (``jax.sharding``) and run in chunks with a progress line on stderr.
 
 :func:`simulate` is a sequence of named steps: check the effort table
