@@ -27,7 +27,7 @@ beside it.
 
 The cost is wall time per trajectory of the whole batch with every core busy, compile excluded
 (reported apart): ctjax over one CPU device per core (``ctjax.simulate`` with batched ``Params``
-and ``mesh=``; the adaptive integrator ``vmap``-ed under ``shard_map``), MuJoCo by
+and ``mesh=``; the adaptive integrator's batch form under ``shard_map``), MuJoCo by
 ``mujoco.rollout`` with one thread per core and one ``MjModel`` per trajectory.
 
 Points: ctjax fixed-step RK4 at several steps, ctjax's adaptive integrator at several tolerances;
@@ -208,9 +208,7 @@ def _mesh():
 
 
 # Both ctjax integrators run with cond_max=None, no singularity screen (MuJoCo has none; the
-# batch stays far from singular, and every step's kinematics is still checked).  The adaptive
-# rollout is vmapped over the trajectories, where the screen's SVD would become a batched LAPACK
-# call, which can deadlock in a process with several CPU devices (docs/known-issues.md).
+# batch stays far from singular, and every step's kinematics is still checked).
 def ctjax_fixed(problem: Problem, dt: float, pb=None) -> dict:
     """ctjax RK4 at step ``dt`` (s) over all CPU devices (``ctjax.simulate`` with batched
     ``Params``): ``{samples, seconds, ok}``, seconds the call's wall time (the first call at a
@@ -252,16 +250,18 @@ def _law_args(problem: Problem):
 
 def _adaptive_fn(n_devices: int):
     """The batched adaptive rollout ``(params (B), x0, xp0, t_out, args, rtol, atol) -> result``,
-    one trajectory per row (``vmap``), rows split over the devices (``shard_map``)."""
+    all rows in one loop (:func:`ctjax.simulation.adaptive.rollout_adaptive_rows`, each row
+    with its own step), rows split over the devices (``shard_map``)."""
     from jax.sharding import PartitionSpec as P
+
+    from ctjax.simulation.adaptive import rollout_adaptive_rows
 
     table_t, table_u = jnp.array([0.0, 1.0]), jnp.zeros((2, 6))
 
     def rows(pb, x0, xp0, t_out, args, rtol, atol):
-        def one(p, x, xp):
-            return ctjax.rollout_adaptive(p, x, xp, table_t, table_u, t_out, rtol, atol, args,
-                                          feedback=tracking_law, max_steps=1_000_000, cond_max=None)
-        return jax.vmap(one)(pb, x0, xp0)
+        return rollout_adaptive_rows(pb, x0, xp0, table_t, (table_u, args), (None, None), t_out,
+                                     rtol, atol, feedback=tracking_law, max_steps=1_000_000,
+                                     cond_max=None, params_axis=0)
 
     if n_devices == 1:
         return jax.jit(rows)
@@ -504,7 +504,7 @@ def unreachable(points, levels=LEVELS) -> list:
 
 # ------------------------------------------------------------------ the run
 CONFIGS = {
-    "full": {"batch": 1024, "error_rows": 64, "rk4_dt_ms": [10, 5, 2, 1], "rtols": [1e-3, 1e-5, 1e-7],
+    "full": {"batch": 1024, "error_rows": 64, "rk4_dt_ms": [5, 2, 1], "rtols": [1e-3, 1e-5, 1e-7],
              "ref_rtol": 1e-11, "ref_atol": 1e-11,
              "mujoco": {"RK4": [10, 5, 2, 1, 0.5], "implicitfast": [2, 1, 0.5]},
              "scan_batch": 16, "scan_dt_ms": [1], "pin_rows": 3, "pin_dt_ms": 0.1},

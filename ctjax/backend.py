@@ -26,7 +26,7 @@ import jax.numpy as jnp
 from ctjax import fast
 from ctjax._api import public
 from ctjax.geometry import constraint_residual
-from ctjax.integrators import interval_inputs, linear_inputs, rk4, rk4_carried, rk4_steps
+from ctjax.integrators import explicit_rk_stages, interval_inputs, linear_inputs, rk4, rk4_carried, rk4_steps
 from ctjax.inverse_dynamics import inverse_dynamics as _reference_inverse_dynamics
 from ctjax.kinematics import forward_kinematics as _reference_forward_kinematics
 from ctjax.kinematics import singularity_measure as _reference_singularity_measure
@@ -71,6 +71,11 @@ class Backend(NamedTuple):
       ``W`` is the backend's warm start, from ``warm_rows(XP (B, 18), X)``, its passive
       coordinates ``warm_xp(W)`` (B, 18).  Returns ``(X_next, K_next, W_next, converged (B,))``;
       ``h = 0`` gives the slope and the loop closure at ``X``;
+    * ``rk_stages_rows(params, X (B, 12), W, t (B,), h (B,), efforts_row, data, data_axes, deps,
+      A, C, params_axis=None)``: the stage slopes ``K`` (s, B, 12) of one explicit RK step
+      (tableau ``A``, ``C``) of every row from its own time ``t`` with its own step ``h``,
+      the warm start at the last stage and ``converged`` (B,)
+      (:func:`ctjax.integrators.explicit_rk_stages`);
     * ``forward_dynamics(params, q (24,), xad (6,), efforts (6,))`` → ``Ẍa`` (6,);
       ``inverse_dynamics(params, q, xad, xadd, method)`` → ``(efforts (6,), λ (18,))``;
       ``reduced_model(params, q, xad)`` → ``ReducedModel`` (Eq. 34);
@@ -90,6 +95,7 @@ class Backend(NamedTuple):
     rk4_step_batch: Callable
     rk4_interval_batch: Callable
     rk4_carried_rows: Callable
+    rk_stages_rows: Callable
     warm_rows: Callable
     warm_xp: Callable
     forward_dynamics: Callable
@@ -214,6 +220,30 @@ def _rk4_carried_rows_fast(params, X, K1, W, t, h, efforts_row, data, data_axes,
                                  params_axis=params_axis)
 
 
+def _rk_stages_rows_vmapped(params, X, W, t, h, efforts_row, data, data_axes, deps, A, C,
+                            params_axis=None):
+    """``rk_stages_rows`` of the reference: ``vmap`` of the unbatched stages (``W`` is ``XP``)."""
+    def one(p, x, xp, t_, h_, d):
+        K, _, xp_last, ok = explicit_rk_stages(_derivative(p, _state_derivative),
+                                               lambda c, xs: efforts_row(t_ + c * h_, xs, d),
+                                               x, xp, h_, A, C, deps=(p, t_, h_, deps))
+        return K, xp_last, ok
+
+    K, XP, ok = jax.vmap(one, in_axes=(params_axis, 0, 0, 0, 0, data_axes))(params, X, W, t, h, data)
+    return jnp.swapaxes(K, 0, 1), XP, ok
+
+
+def _rk_stages_rows_fast(params, X, W, t, h, efforts_row, data, data_axes, deps, A, C,
+                         params_axis=None):
+    """``rk_stages_rows`` by :func:`ctjax.fast.rk_stages_rows` (the batch as its last axis)."""
+    def inputs(c, xs):
+        return jax.vmap(lambda x_, t_, d: efforts_row(t_, x_, d), in_axes=(0, 0, data_axes))(
+            xs, t + c * h, data)
+
+    return fast.rk_stages_rows(params, X, W, inputs, h, A, C, deps=(t, h, deps),
+                               params_axis=params_axis)
+
+
 def _reference_reduced_model(params, q, xad):
     return reduced_model_virtual_work(params, q, xad)
 
@@ -228,6 +258,7 @@ _TABLE = {
         rk4_step_batch=fast.rk4_step_batch,
         rk4_interval_batch=fast.rk4_interval_batch,
         rk4_carried_rows=_rk4_carried_rows_fast,
+        rk_stages_rows=_rk_stages_rows_fast,
         warm_rows=fast.warm_rows,
         warm_xp=fast.warm_xp,
         forward_dynamics=fast.forward_dynamics,
@@ -248,6 +279,7 @@ _TABLE = {
         rk4_step_batch=jax.vmap(_rk4_step, in_axes=(None, 0, 0, 0, 0, None)),
         rk4_interval_batch=_rk4_interval_batch,
         rk4_carried_rows=_rk4_carried_rows_vmapped,
+        rk_stages_rows=_rk_stages_rows_vmapped,
         warm_rows=lambda XP, X: jnp.asarray(XP, jnp.float64),
         warm_xp=lambda W: W,
         forward_dynamics=forward_dynamics_virtual_work,

@@ -162,6 +162,26 @@ def test_adaptive_meets_tolerance(params, table, start):
     assert int(tight.n_steps) > int(sol.n_steps)  # tighter tolerance, more steps
 
 
+def test_adaptive_rows_equal_each_row_alone(params_other, table, start, batch4):
+    """The adaptive integrator's batch form (all rows in one loop, each with its own step,
+    two different robots as columns) takes each row's steps as the one-trajectory call does:
+    the same number of accepted steps and the same states to ROUNDOFF."""
+    from ctjax.simulation.adaptive import rollout_adaptive_rows
+
+    _, x0, U, _ = batch4
+    robots = (params_other, _params())
+    t_out = table[0]
+    xp0 = jnp.stack([start[1], start[1]])
+    rows = rollout_adaptive_rows(ctjax.stack_params(list(robots)), x0[:2], xp0, table[0],
+                                 (U[:2], None), (0, None), t_out, 1e-8, 1e-10, params_axis=0)
+    for i, p in enumerate(robots):
+        alone = S.rollout_adaptive(p, x0[i], start[1], table[0], U[i], t_out, 1e-8, 1e-10)
+        assert int(rows.n_steps[i]) == int(alone.n_steps) and int(rows.status[i]) == S.STATUS_OK
+        np.testing.assert_allclose(rows.x[i], alone.x, rtol=0, atol=ROUNDOFF)
+        np.testing.assert_allclose(rows.xp[i], alone.xp, rtol=0, atol=ROUNDOFF)
+    assert int(rows.n_steps[0]) != int(rows.n_steps[1])  # the rows did step apart
+
+
 def test_energy_conserved_without_input(params, table, start):
     """No efforts, no dissipation: T + U is constant; its drift shrinks like dt⁴.
 

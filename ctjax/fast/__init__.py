@@ -50,6 +50,7 @@ from ctjax.fast.integrate import (
     rk4_law_batch,
     rk4_step,
     rk4_step_batch,
+    rk_stages_rows,
     state_derivative,
     state_jacobian_rows,
     warm_rows,
@@ -71,6 +72,6 @@ __all__ = [
     "state_derivative", "rk4_step", "rk4_law_batch", "inverse_dynamics", "loop_residual",
     "singularity_measure", "passive_constraint_jacobian",
     "forward_kinematics_batch", "forward_dynamics_batch", "rk4_step_batch", "rk4_interval_batch", "state_jacobian_rows",
-    "inverse_dynamics_batch", "rk4_carried_rows", "warm_rows", "warm_xp", "CHUNK", "PACK_BYTES",
+    "inverse_dynamics_batch", "rk_stages_rows", "rk4_carried_rows", "warm_rows", "warm_xp", "CHUNK", "PACK_BYTES",
 ]
 # Internals that tests read: _cfg, _geometry, _wrench_rows, _factor_small, _solve, _solve_t, _pack.

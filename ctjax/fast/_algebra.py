@@ -255,7 +255,8 @@ def _params_to_cols(params):
     """One robot per row (every ``Params`` leaf with a leading axis B) → one per column: the
     axis moved last (a scalar becomes (B,), an inertia (3, 3, B)), where it broadcasts against
     the batch-last arrays as a shared robot's numbers do.  The same arithmetic per column as a
-    ``vmap`` over robots, in the fast path's layout (about twice as fast)."""
+    ``vmap`` over robots, in the fast path's layout (a closed-loop rollout about 3.5 times
+    faster, docs/performance.md)."""
     return jax.tree.map(lambda a: jnp.moveaxis(jnp.asarray(a, jnp.float64), 0, -1), params)
 
 

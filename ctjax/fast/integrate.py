@@ -14,7 +14,7 @@ from ctjax._api import public
 from ctjax.fast._algebra import _col, _f64, _in_chunks, _params_to_cols, _rows_to_cols
 from ctjax.fast.dynamics import _forward_dynamics_rates
 from ctjax.fast.kinematics import _forward_kinematics
-from ctjax.integrators import interval_inputs, linear_inputs, rk4, rk4_carried, rk4_steps
+from ctjax.integrators import explicit_rk_stages, interval_inputs, linear_inputs, rk4, rk4_carried, rk4_steps
 from ctjax.params import Params
 
 
@@ -185,6 +185,32 @@ def warm_xp(w: _Warm) -> jax.Array:
     return jnp.concatenate([w.lo, w.up], axis=1)
 
 
+def _robot_columns(params: Params, params_axis: int | None) -> Params:
+    """``params`` in the column layout: shared as it is, one robot per row (``params_axis=0``)
+    with each leaf's batch axis last."""
+    if params_axis is None:
+        return params
+    if params_axis != 0:
+        raise ValueError(f"params_axis must be 0 or None, got {params_axis}")
+    return _params_to_cols(params)
+
+
+def rk_stages_rows(params: Params, x: jax.Array, w: _Warm, inputs, h: jax.Array, A, C, deps=(),
+                   params_axis: int | None = None):
+    """The stage slopes of an explicit Runge–Kutta step of every row
+    (:func:`ctjax.integrators.explicit_rk_stages`, tableau ``A`` (s, s), ``C`` (s,)): ``x``
+    (B, 12), ``w`` from :func:`warm_rows`, ``h`` (B,) or () s the rows' steps, ``inputs(c, xs)
+    -> (B, 6)`` the efforts at fraction ``c`` of each row's step at stage states ``xs`` (B, 12);
+    ``params_axis`` as in :func:`rk4_carried_rows`.  Returns ``(K (s, B, 12), w at the last
+    stage, converged (B,))``."""
+    x = _f64(x)[0]
+    params = _robot_columns(params, params_axis)
+    K, _, w_last, ok = explicit_rk_stages(lambda xs, u, w_: _state_derivative(params, xs, u, w_),
+                                          lambda c, xs: inputs(c, xs.T).T, x.T,
+                                          jax.tree.map(lambda a: a.T, w), h, A, C, deps=(params, deps))
+    return jnp.swapaxes(K, 1, 2), jax.tree.map(lambda a: a.T, w_last), ok
+
+
 def rk4_carried_rows(params: Params, x: jax.Array, k1: jax.Array, w: _Warm, inputs,
                      h: float | jax.Array, deps=(), params_axis: int | None = None):
     """One RK4 step of every row with its first slope carried in
@@ -195,10 +221,7 @@ def rk4_carried_rows(params: Params, x: jax.Array, k1: jax.Array, w: _Warm, inpu
     round-off, with one kinematics solve per step fewer.  ``params_axis=0``: ``params`` holds
     one robot per row (:func:`ctjax.stack_params`, leading axis B)."""
     x, k1 = _f64(x, k1)
-    if params_axis is not None:
-        if params_axis != 0:
-            raise ValueError(f"params_axis must be 0 or None, got {params_axis}")
-        params = _params_to_cols(params)
+    params = _robot_columns(params, params_axis)
     xn, kn, wn, ok = rk4_carried(lambda xs, u, w_: _state_derivative(params, xs, u, w_),
                                  lambda c, xs: inputs(c, xs.T).T, x.T, k1.T,
                                  jax.tree.map(lambda a: a.T, w), h, deps=(params, deps))
