@@ -14,9 +14,10 @@ Modules, one concern each:
   non-finite);
 * :mod:`~ctjax.simulation.fixed`: fixed-step RK4, :func:`rollout` (unbatched,
   jit/vmap/grad-able, checkpointed per block of steps);
-* :mod:`~ctjax.simulation.adaptive`: Dormand–Prince 5(4), :func:`rollout_adaptive`;
-* :mod:`~ctjax.simulation.batch`: the batched front end :func:`simulate` (``vmap`` over
-  states, inputs and ``Params``, chunks, device meshes).
+* :mod:`~ctjax.simulation.adaptive`: Dormand–Prince 5(4), :func:`rollout_adaptive` and its
+  batch form ``rollout_adaptive_rows``;
+* :mod:`~ctjax.simulation.batch`: the batched front end :func:`simulate` (one rollout of B
+  rows over states, inputs and ``Params``, chunks, device meshes).
 
 The step API, :func:`state_derivative` and :func:`rk4_step` (the reference formulation),
 comes from :mod:`ctjax.backend`.  The paper's Fig. 9–12 pipeline (``paper_forward_check``
