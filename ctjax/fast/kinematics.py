@@ -190,7 +190,8 @@ def _geometry(params: Params, c: _Cfg) -> _Geo:
 def _base_points(params: Params):
     """``A_i = Ry(γ_i) [0, h_s, r_o]`` (Eq. 1), V3 over legs."""
     x, y, z = _leg_point(params, "A")
-    return (x, y + jnp.zeros((3, 1)), z)  # (3, 1), or (3, B) for per-column params
+    # (3, 1) for one robot, (3, B) for one robot per column (y (B,))
+    return (x, jnp.broadcast_to(y, (3,) + jnp.shape(y) if jnp.ndim(y) == 1 else (3, 1)), z)
 
 
 def _residuals(params: Params, g: _Geo):
