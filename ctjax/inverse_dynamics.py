@@ -138,7 +138,10 @@ class InverseDynamicsResult(NamedTuple):
 @partial(stored, name="inverse_dynamics_path", static_argnums=(4,))
 def _inverse_dynamics_path(params, xa, xad, xadd, method):
     sols = follow_path(params, xa)
-    eff, lam = jax.vmap(lambda q, v, a: inverse_dynamics(params, q, v, a, method))(sols.q, xad, xadd)
+    # One row per loop step, not vmap: the reference's vmapped solves are batched LAPACK calls,
+    # which can hang in a process with several CPU devices (docs/known-issues.md); on one
+    # device the loop costs about 16 % more (2001 rows of Eq. 42: 893 against 767 ms).
+    eff, lam = jax.lax.map(lambda r: inverse_dynamics(params, *r, method), (sols.q, xad, xadd))
     rows = jnp.concatenate([xa, xad, xadd, eff, lam], axis=1)
     finite = jnp.all(jnp.isfinite(rows), axis=1)
     return InverseDynamicsResult(eff, sols.q, lam, sols.residual, sols.converged, finite)

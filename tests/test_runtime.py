@@ -66,6 +66,25 @@ def test_batched_lapack_solves_do_not_deadlock():
     assert _python(DEADLOCK_PROGRAM) == "done"
 
 
+# The reference inverse dynamics along Eq. 42 (2001 rows) in a process with two CPU devices, where
+# a sweep or a ``mesh=`` simulation starts; its vmapped solves (batched LAPACK) hung there in 2
+# runs of 2 before it solved one row per loop step.
+TWO_DEVICE_PATH = textwrap.dedent("""
+    import ctjax
+    ctjax.configure(cache=False)
+    import jax, numpy as np
+    jax.config.update("jax_num_cpu_devices", 2)
+    from ctjax.trajectories import sample
+    s = sample("eq42", np.linspace(0.0, 1.0, 2001))
+    r = ctjax.inverse_dynamics_path(ctjax.Params.paper(), s.xa, s.xad, s.xadd)
+    print(bool(r.ok.all()), len(jax.devices()))
+""")
+
+
+def test_inverse_dynamics_along_a_path_finishes_on_two_devices():
+    assert _python(TWO_DEVICE_PATH) == "True 2"
+
+
 # One small ctjax program run twice in fresh processes with the cache in ``tmp_path``.
 CACHED_PROGRAM = textwrap.dedent("""
     import ctjax, jax, jax.numpy as jnp
