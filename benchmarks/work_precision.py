@@ -118,14 +118,10 @@ def make_problem(batch: int, seed: int = 0, horizon: float = 1.0, sample_dt: flo
         n = int(round(horizon / FF_DT))
         t = np.linspace(0.0, n * FF_DT, 2 * n + 1)  # knots and their midpoints
         s = sample("eq42", t)
-        sols = ctjax.follow_path(paper, s.xa)
-        # one row per call (lax.map), not vmap: vmapped reference solves are batched LAPACK
-        # calls, which can hang in this multi-device process (docs/known-issues.md)
-        u = jax.jit(lambda q, v, a: jax.lax.map(
-            lambda r: ctjax.inverse_dynamics(paper, *r)[0], (q, v, a)))(sols.q, s.xad, s.xadd)
-    if not bool(np.all(sols.converged)):
+        idr = ctjax.inverse_dynamics_path(paper, s.xa, s.xad, s.xadd)
+    if not bool(np.all(idr.converged)):
         raise RuntimeError("Eq. 42 does not assemble")
-    u = np.asarray(u)
+    u = np.asarray(idr.efforts)
     spline = CubicSpline(t[::2], u[::2], axis=0, bc_type="not-a-knot")
     ff_error = float(np.max(np.abs(spline(t[1::2]) - u[1::2]) / np.abs(u).max(0)))
     ff = (FF_DT, np.asarray(spline.c))
@@ -143,6 +139,8 @@ def make_problem(batch: int, seed: int = 0, horizon: float = 1.0, sample_dt: flo
     if not bool(np.all(sol.converged)):
         raise RuntimeError("an initial state does not assemble")
     q0 = np.asarray(sol.q)
+    # one row per call (lax.map), not vmap: vmapped reference solves are batched LAPACK calls,
+    # which can hang in this multi-device process (docs/known-issues.md)
     qd0 = np.asarray(jax.jit(lambda q, v: jax.lax.map(lambda r: ctjax.null_space(params, r[0]) @ r[1], (q, v)))(
         sol.q, jnp.asarray(xad)))
     return Problem(params, m_Q, np.concatenate([xa, xad], 1), q0, qd0, np.asarray(Kp), np.asarray(Kd),

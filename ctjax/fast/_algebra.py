@@ -251,12 +251,17 @@ def _rows_to_cols(*arrays):
     return tuple(jnp.asarray(a, dtype=jnp.float64).T for a in arrays)
 
 
-def _params_to_cols(params):
-    """One robot per row (every ``Params`` leaf with a leading axis B) → one per column: the
-    axis moved last (a scalar becomes (B,), an inertia (3, 3, B)), where it broadcasts against
-    the batch-last arrays as a shared robot's numbers do.  The same arithmetic per column as a
-    ``vmap`` over robots, in the fast path's layout (a closed-loop rollout about 3.5 times
-    faster, docs/performance.md)."""
+def _params_to_cols(params, params_axis: int | None = 0):
+    """``params`` in the column layout: one shared robot as it is (``params_axis=None``); one
+    robot per row (``params_axis=0``: every leaf with a leading axis B) with the axis moved last
+    (a scalar becomes (B,), an inertia (3, 3, B)), where it broadcasts against the batch-last
+    arrays as a shared robot's numbers do.  The same arithmetic per column as a ``vmap`` over
+    robots, in the fast path's layout (a closed-loop rollout about 3.5 times faster,
+    docs/performance.md)."""
+    if params_axis is None:
+        return params
+    if params_axis != 0:
+        raise ValueError(f"params_axis must be 0 or None, got {params_axis}")
     return jax.tree.map(lambda a: jnp.moveaxis(jnp.asarray(a, jnp.float64), 0, -1), params)
 
 

@@ -185,16 +185,6 @@ def warm_xp(w: _Warm) -> jax.Array:
     return jnp.concatenate([w.lo, w.up], axis=1)
 
 
-def _robot_columns(params: Params, params_axis: int | None) -> Params:
-    """``params`` in the column layout: shared as it is, one robot per row (``params_axis=0``)
-    with each leaf's batch axis last."""
-    if params_axis is None:
-        return params
-    if params_axis != 0:
-        raise ValueError(f"params_axis must be 0 or None, got {params_axis}")
-    return _params_to_cols(params)
-
-
 def rk_stages_rows(params: Params, x: jax.Array, w: _Warm, inputs, h: jax.Array, A, C, deps=(),
                    params_axis: int | None = None):
     """The stage slopes of an explicit Runge–Kutta step of every row
@@ -204,7 +194,7 @@ def rk_stages_rows(params: Params, x: jax.Array, w: _Warm, inputs, h: jax.Array,
     ``params_axis`` as in :func:`rk4_carried_rows`.  Returns ``(K (s, B, 12), w at the last
     stage, converged (B,))``."""
     x = _f64(x)[0]
-    params = _robot_columns(params, params_axis)
+    params = _params_to_cols(params, params_axis)
     K, _, w_last, ok = explicit_rk_stages(lambda xs, u, w_: _state_derivative(params, xs, u, w_),
                                           lambda c, xs: inputs(c, xs.T).T, x.T,
                                           jax.tree.map(lambda a: a.T, w), h, A, C, deps=(params, deps))
@@ -221,7 +211,7 @@ def rk4_carried_rows(params: Params, x: jax.Array, k1: jax.Array, w: _Warm, inpu
     round-off, with one kinematics solve per step fewer.  ``params_axis=0``: ``params`` holds
     one robot per row (:func:`ctjax.stack_params`, leading axis B)."""
     x, k1 = _f64(x, k1)
-    params = _robot_columns(params, params_axis)
+    params = _params_to_cols(params, params_axis)
     xn, kn, wn, ok = rk4_carried(lambda xs, u, w_: _state_derivative(params, xs, u, w_),
                                  lambda c, xs: inputs(c, xs.T).T, x.T, k1.T,
                                  jax.tree.map(lambda a: a.T, w), h, deps=(params, deps))

@@ -14,7 +14,7 @@ from ctjax.backend import backend
 from ctjax.params import Params
 from ctjax.simulation.inputs import Feedback, efforts_row
 from ctjax.simulation.result import SINGULAR_COND, STATUS_OK, STATUS_STEP_BUDGET, SimulationResult
-from ctjax.simulation.screen import classify, loop_residual_norm
+from ctjax.simulation.screen import classify, loop_residual_rows
 
 __all__ = ["rollout_adaptive", "rollout_adaptive_rows"]
 
@@ -94,7 +94,6 @@ def rollout_adaptive_rows(params, x0, xp0, table_t, data, data_axes, t_out, rtol
     b5, b4 = jnp.asarray(_DP_B5), jnp.asarray(_DP_B4)
     h_min = 1e-12 * jnp.maximum(1.0, jnp.max(jnp.abs(t_out)))
     B = x0.shape[0]
-    rows = lambda f, *a: jax.vmap(f, in_axes=(params_axis, *([0] * len(a))))(params, *a)  # noqa: E731
 
     def dp_step(x, w, t, h):
         K, w_last, ok = be.rk_stages_rows(params, x, w, t, h, row_efforts, data, data_axes, deps,
@@ -139,7 +138,8 @@ def rollout_adaptive_rows(params, x0, xp0, table_t, data, data_axes, t_out, rtol
         reached = out[4] == STATUS_OK
         return out, (out[0], be.warm_xp(out[1]), reached)
 
-    sol0 = rows(lambda p, x, xp: be.forward_kinematics(p, x[:6], xp), x0, jnp.asarray(xp0, jnp.float64))
+    sol0 = jax.vmap(lambda p, x, xp: be.forward_kinematics(p, x[:6], xp), in_axes=(params_axis, 0, 0))(
+        params, x0, jnp.asarray(xp0, jnp.float64))
     status0 = classify(params, be, x0, sol0.xp, sol0.converged, cond_max, params_axis)
     zeros = jnp.zeros(B, dtype=int)
     carry0 = (x0, be.warm_rows(sol0.xp, x0), jnp.full(B, t_out[0]), jnp.full(B, jnp.asarray(h0, jnp.float64)),
@@ -148,7 +148,7 @@ def rollout_adaptive_rows(params, x0, xp0, table_t, data, data_axes, t_out, rtol
     X = jnp.concatenate([x0[:, None], X.swapaxes(0, 1)], axis=1)
     XP = jnp.concatenate([sol0.xp[:, None], XP.swapaxes(0, 1)], axis=1)
     valid = jnp.concatenate([(status0 == STATUS_OK)[:, None], reached.T], axis=1)
-    res = rows(lambda p, XPi, Xi: jax.vmap(lambda xp, x: loop_residual_norm(p, be, xp, x[:6]))(XPi, Xi), XP, X)
+    res = loop_residual_rows(params, be, XP, X, params_axis)
     k_last = jnp.sum(valid, axis=1) - 1
     t_stop = jnp.where(k_last >= 0, t_out[jnp.maximum(k_last, 0)], t_out[0])
     return SimulationResult(t_out, X, XP, res, valid, status, t_stop, n_acc)

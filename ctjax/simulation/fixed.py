@@ -15,7 +15,7 @@ from ctjax.integrators import carry_init
 from ctjax.params import Params
 from ctjax.simulation.inputs import Feedback, efforts_row
 from ctjax.simulation.result import SINGULAR_COND, STATUS_OK, SimulationResult
-from ctjax.simulation.screen import classify, loop_residual_norm
+from ctjax.simulation.screen import classify, loop_residual_rows
 
 __all__ = ["rollout", "rollout_rows"]
 
@@ -127,7 +127,6 @@ def rollout_rows(params, x0, xp0, table_t, data, data_axes, dt, n_steps, t0, *, 
     rows = jnp.arange(n_rows)
     valid = rows < taken[:, None]  # row 0 is valid when the closure at x0 passed the screen
     k_stop = jnp.maximum(taken - 1, 0)
-    res = jax.vmap(lambda p, XPi, Xi: jax.vmap(lambda xp, x: loop_residual_norm(p, be, xp, x[:6]))(XPi, Xi),
-                   in_axes=(params_axis, 0, 0))(params, XP, X)
+    res = loop_residual_rows(params, be, XP, X, params_axis)
     t = t0 + rows * dt
     return SimulationResult(t, X, XP, res, valid, status, t0 + k_stop * dt, k_stop)

@@ -15,7 +15,7 @@ import numpy as np
 from ctjax.backend import Backend
 from ctjax.simulation.result import STATUS_KINEMATICS, STATUS_NONFINITE, STATUS_OK, STATUS_SINGULAR
 
-__all__ = ["classify", "singular", "inverse_frobenius", "loop_residual_norm"]
+__all__ = ["classify", "singular", "inverse_frobenius", "loop_residual_norm", "loop_residual_rows"]
 
 
 def classify(params, be: Backend, x1, xp1, converged, cond_max, params_axis=None):
@@ -94,3 +94,12 @@ def _inverse(A):
 def loop_residual_norm(params, be: Backend, xp, xa):
     """Loop-closure max-norm (m) at passive ``xp`` (18,) and actuators ``xa`` (6,)."""
     return jnp.max(jnp.abs(be.loop_residual(params, jnp.concatenate([xp, xa]))))
+
+
+def loop_residual_rows(params, be: Backend, XP, X, params_axis=None):
+    """:func:`loop_residual_norm` (B, T) of every saved state of every row: ``XP`` (B, T, 18),
+    ``X`` (B, T, 12); ``params_axis`` as in :func:`classify`."""
+    def row(p, xp_row, x_row):
+        return jax.vmap(lambda xp, x: loop_residual_norm(p, be, xp, x[:6]))(xp_row, x_row)
+
+    return jax.vmap(row, in_axes=(params_axis, 0, 0))(params, XP, X)
