@@ -34,8 +34,9 @@ extensions), ...).
 
 ``--quick`` (about 40 s here) measures the forward dynamics (one call, batch 1024), the
 RK4 step and the inverse dynamics at batch 1024, and the peers; it keeps every key, with
-``null`` for what it skips: batches 64 and 4096, the single calls with the robot fixed and
-of the RK4 step, and (d), the rollout gradient, whose compile alone takes about 40 s.
+``null`` for what it skips: batches 64 and 4096, the single calls compiled ahead (the
+robot's 27 leaves as arguments), with the robot fixed and of the RK4 step, and (d), the
+rollout gradient, whose compile alone takes about 40 s.
 ``--tiny``: tiny sizes, every section (the rollout gradient included), peers still measured;
 a check that every code path runs (the CI smoke test runs ``--quick``).
 """
@@ -154,10 +155,19 @@ def bench_ctjax(params, cfg, out):
     Q, XAD, EFF = _states(params, _n_states(cfg))
     q, xad, eff = Q[0], XAD[0], EFF[0]
 
-    # (a) forward dynamics
-    f1, comp["fd_single"] = _compile(fast.forward_dynamics, params, q, xad, eff)
-    fd_us["ctjax_single"] = 1e6 * _median_time(lambda: f1(params, q, xad, eff),
+    # (a) forward dynamics.  A single call as a user writes it: the public function called
+    # plainly, which passes the robot packed into two arrays; beside it the same program
+    # compiled ahead of time and called with the Params' 27 leaves (their dispatch)
+    t0 = time.perf_counter()
+    jax.block_until_ready(fast.forward_dynamics(params, q, xad, eff))
+    comp["fd_single"] = time.perf_counter() - t0
+    fd_us["ctjax_single"] = 1e6 * _median_time(lambda: fast.forward_dynamics(params, q, xad, eff),
                                                 cfg["repeats"], cfg["inner_single"])
+    fd_us["ctjax_single_unpacked"] = None
+    if cfg["extras"]:
+        f1, comp["fd_single_unpacked"] = _compile(fast.forward_dynamics, params, q, xad, eff)
+        fd_us["ctjax_single_unpacked"] = 1e6 * _median_time(lambda: f1(params, q, xad, eff),
+                                                             cfg["repeats"], cfg["inner_single"])
     # the same call with the robot fixed (params closed over, constants of the program):
     # a traced Params is 27 arguments, which the dispatch checks on every call
     fd_us["ctjax_single_fixed_params"] = None
@@ -177,7 +187,7 @@ def bench_ctjax(params, cfg, out):
         fd_us[key] = 1e6 * _median_time(lambda fb=fb, a=(qb, vb, eb): fb(*a), cfg["repeats"]) / B
     # accuracy beside the speed: the fast path against the reference at one state
     ref = jax.jit(ctjax.forward_dynamics_virtual_work)(params, q, xad, eff)
-    out["fd_max_abs_diff_vs_reference"] = float(jnp.max(jnp.abs(ref - f1(params, q, xad, eff))))
+    out["fd_max_abs_diff_vs_reference"] = float(jnp.max(jnp.abs(ref - fast.forward_dynamics(params, q, xad, eff))))
 
     # (b) one RK4 step with the loop-closure projection, batched
     B = cfg["rk4_batch"]
@@ -497,6 +507,8 @@ def table(out) -> str:
         ("forward dynamics, single call (µs)", fd.get("ctjax_single"),
          f"mj_forward {_fmt(fd.get('mujoco_forward'))}, Pinocchio {_fmt(fd.get('pinocchio'))},"
          f" CasADi {_fmt(fd.get('casadi'))}"),
+        ("forward dynamics, single call, compiled ahead, Params as 27 leaves (µs)",
+         fd.get("ctjax_single_unpacked"), ""),
         ("forward dynamics, single call, params fixed (closed over) (µs)",
          fd.get("ctjax_single_fixed_params"), "target ≤ 50 (single call)"),
         ("forward dynamics, per eval in batch 64 (µs)", fd.get("ctjax_b64"), ""),

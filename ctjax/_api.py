@@ -12,6 +12,9 @@
   before the check sees it);
 * run under ``jax.jit``: compiled once per input shape and static option, then a plain
   Python call costs the kernel plus dispatch.  ``f.lower(...)`` lowers it, to time a compile.
+  A plain call (outside any trace) passes ``params`` packed into two arrays
+  (:func:`ctjax.params.pack`, kept on the ``Params``) instead of its 27 leaves: dispatch is
+  paid per array, and the single-call entry points are dispatch-bound.
 """
 
 from __future__ import annotations
@@ -23,8 +26,14 @@ from collections.abc import Callable, Sequence
 import jax
 import numpy as np
 
-from ctjax.params import Params
+from ctjax.params import Params, pack, unpack
 from ctjax.runtime import ensure_x64
+
+try:  # True outside every jit/vmap/grad trace (0.2 µs); without it, params go unpacked
+    from jax._src.core import trace_state_clean as _outside_traces
+except ImportError:  # pragma: no cover - a JAX without it
+    def _outside_traces() -> bool:
+        return False
 
 __all__ = ["public", "check_shape"]
 
@@ -80,6 +89,21 @@ def public(fn: Callable | None = None, *, shapes: dict[str, Shape] | None = None
             return args[i]
         return kwargs.get(name, defaults.get(name, inspect.Parameter.empty))
 
+    def _with(name, value, args, kwargs):
+        i = position[name]
+        if i < len(args):
+            return (*args[:i], value, *args[i + 1:]), kwargs
+        return args, {**kwargs, name: value}
+
+    packed_target = None
+    if jit and params_arg is not None:
+        @functools.wraps(fn)
+        def from_packed(*args, **kwargs):
+            args, kwargs = _with(params_arg, unpack(_arg(params_arg, args, kwargs)), args, kwargs)
+            return fn(*args, **kwargs)
+
+        packed_target = jax.jit(from_packed, static_argnames=tuple(static_argnames))
+
     @functools.wraps(fn)
     def wrapper(*args, **kwargs):
         ensure_x64()
@@ -93,6 +117,11 @@ def public(fn: Callable | None = None, *, shapes: dict[str, Shape] | None = None
             if value is None or value is inspect.Parameter.empty:
                 continue  # optional argument left out; a missing one fails in the call itself
             check_shape(where, name, value, shape)
+        if packed_target is not None and p is not inspect.Parameter.empty and _outside_traces():
+            packed = pack(p)
+            if packed is not None:
+                args, kwargs = _with(params_arg, packed, args, kwargs)
+                return packed_target(*args, **kwargs)
         return target(*args, **kwargs)
 
     if jit:

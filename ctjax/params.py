@@ -22,7 +22,7 @@ import operator
 import tomllib
 import warnings
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -249,6 +249,45 @@ _get_fields = operator.attrgetter(*ALL_FIELDS)
 jax.tree_util.register_pytree_with_keys(
     Params, _flatten_with_keys, _unflatten, flatten_func=lambda p: (_get_fields(p), None)
 )
+
+
+class PackedParams(NamedTuple):
+    """A ``Params`` as two arrays: what a plain call of a public function passes to its
+    compiled program.  A jitted call costs dispatch per array argument, and a ``Params`` is
+    27 of them; packed, it is two (:func:`pack`, :func:`unpack`)."""
+
+    scalars: jax.Array   # (..., 21): SCALAR_FIELDS in order
+    inertias: jax.Array  # (..., 6, 3, 3): INERTIA_FIELDS in order
+
+
+def pack(p: Params) -> PackedParams | None:
+    """``p`` as a :class:`PackedParams`, kept on ``p`` after the first call; None where
+    ``p`` cannot be packed: a leaf that is traced, not a JAX array (mutable, so not to be
+    kept), not float64, or batched unlike the others."""
+    cached = p.__dict__.get("_packed")
+    if cached is not None:
+        return cached
+    leaves = _get_fields(p)
+    if not all(isinstance(x, jax.Array) and not isinstance(x, jax.core.Tracer) and x.dtype == jnp.float64
+               for x in leaves):
+        return None
+    n = len(SCALAR_FIELDS)
+    batch = leaves[0].shape
+    if any(x.shape != batch for x in leaves[:n]) or any(x.shape != (*batch, 3, 3) for x in leaves[n:]):
+        return None
+    # on the host: no small XLA programs compiled to stack 27 arrays
+    host = [np.asarray(x) for x in leaves]
+    packed = PackedParams(jnp.asarray(np.stack(host[:n], axis=-1)), jnp.asarray(np.stack(host[n:], axis=-3)))
+    object.__setattr__(p, "_packed", packed)
+    return packed
+
+
+def unpack(packed: PackedParams) -> Params:
+    """The ``Params`` that :func:`pack` packed (inside a traced program: 27 slices)."""
+    n = len(SCALAR_FIELDS)
+    scalars = [packed.scalars[..., i] for i in range(n)]
+    inertias = [packed.inertias[..., k, :, :] for k in range(len(INERTIA_FIELDS))]
+    return _unflatten(None, scalars + inertias)
 
 
 def stack_params(params: list[Params]) -> Params:

@@ -158,3 +158,29 @@ def test_nan_rates_are_reported_not_silent(params):
     for k in (0, 3):
         eff, _ = ctjax.inverse_dynamics(params, res.q[k], jnp.asarray(xad[k]), s.xadd[k])
         np.testing.assert_allclose(res.efforts[k], eff, rtol=1e-12, atol=1e-12)
+
+
+def test_a_plain_call_passes_the_robot_packed_and_means_the_same(params, params_other):
+    """Outside any trace a public function takes ``params`` as two packed arrays, kept on
+    the ``Params``; the answer is the unpacked program's (the same operations: round-off at
+    most, ROUNDOFF), for each robot its own (a packed robot kept on the wrong object would
+    give another robot's energy), by keyword too, and a ``Params`` whose leaves cannot be
+    kept (NumPy arrays, which could be changed in place) runs unpacked."""
+    from ctjax.params import pack
+    ROUNDOFF = 1e-14  # relative; energies of ~10 J
+    q = ctjax.home_configuration(params, 0.35)
+    unpacked = jax.jit(ctjax.potential_energy.__wrapped__)
+    other = params.replace(m_Q=2.0 * float(params.m_Q))
+    for p in (params, params_other, other):
+        got, want = float(ctjax.potential_energy(p, q)), float(unpacked(p, q))
+        assert abs(got - want) <= ROUNDOFF * abs(want), (got, want)
+        assert pack(p) is pack(p)  # packed once, then kept
+    assert float(ctjax.potential_energy(other, q)) != float(ctjax.potential_energy(params, q))
+    assert float(ctjax.potential_energy(q=q, params=other)) == float(ctjax.potential_energy(other, q))
+    loose = jax.tree.map(np.asarray, params)  # a pytree rebuilt by the user: not validated
+    assert pack(loose) is None
+    assert float(ctjax.potential_energy(loose, q)) == float(ctjax.potential_energy(params, q))
+    # inside a trace the Params' leaves are tracers: the unpacked program, gradients included
+    g = jax.grad(lambda p: ctjax.potential_energy(p, q))(params)
+    slope = float(unpacked(params.replace(m_Q=2.0), q) - unpacked(params.replace(m_Q=1.0), q))
+    assert abs(float(g.m_Q) - slope) <= 1e-12 * abs(slope)  # the energy is linear in a mass
