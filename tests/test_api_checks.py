@@ -85,6 +85,14 @@ def test_simulators_check_their_arguments(params):
         S.rollout({"m_Q": 1.0}, X12, XP, TABLE_T, u, 0.01, 4, max_steps=4)
     with pytest.raises(TypeError, match=r"ctjax\.simulate: params must be a ctjax\.Params"):
         ctjax.simulate({"m_Q": 1.0}, (TABLE_T, u), dt=0.01)
+    # simulate's integrator options, refused before anything compiles
+    for kw, match in (({"method": "euler"}, r"method must be one of \('rk4', 'adaptive'\)"),
+                      ({"method": "adaptive", "rtol": -1e-6}, r"rtol must be a positive number"),
+                      ({"method": "adaptive", "atol": float("nan")}, r"atol must be a positive number"),
+                      ({"method": "adaptive", "step_budget": 0}, r"step_budget must be a positive"),
+                      ({"method": "adaptive", "max_steps": 8}, r"max_steps sets the length of RK4")):
+        with pytest.raises(ValueError, match=match):
+            ctjax.simulate(params, (TABLE_T, u), dt=0.01, **kw)
 
 
 def _one_case_per_function():

@@ -107,6 +107,19 @@ def test_bad_params_file_is_reported(eq41_csv, tmp_path, capsys):
     assert "m_Q must be a positive mass" in capsys.readouterr().err
 
 
+def test_simulate_refuses_tolerances_without_the_adaptive_method(tmp_path, capsys):
+    """``--rtol``/``--atol`` belong to ``--method adaptive``, which the ``--paper`` pipeline
+    does not run: an error naming the option, and nothing written."""
+    e = tmp_path / "E.csv"
+    e.write_text("t,T1,T2,T3,F1,F2,F3\n0,0,0,0,0,0,0\n0.01,0,0,0,0,0,0\n")
+    out = tmp_path / "S.csv"
+    for argv, what in ((["--input", str(e), "--rtol", "1e-6"], "--rtol and --atol apply to"),
+                       (["--paper", "eq42", "--method", "adaptive"], "--method adaptive applies to")):
+        assert main(["simulate", *argv, "--output", str(out)]) == 2
+        assert what in capsys.readouterr().err
+        assert not out.exists()
+
+
 def test_float32_cannot_sneak_in():
     code = ("import jax, ctjax; jax.config.update('jax_enable_x64', False)\n"
             "try:\n    ctjax.Params.paper()\nexcept ctjax.PrecisionError as e:\n    print('refused')\n")

@@ -163,17 +163,18 @@ def test_adaptive_meets_tolerance(params, table, start):
 
 
 def test_adaptive_rows_equal_each_row_alone(params_other, table, start, batch4):
-    """The adaptive integrator's batch form (all rows in one loop, each with its own step,
-    two different robots as columns) takes each row's steps as the one-trajectory call does:
-    the same number of accepted steps and the same states to ROUNDOFF."""
-    from ctjax.simulation.adaptive import rollout_adaptive_rows
-
+    """``simulate(method="adaptive")`` of a batch (all rows in one loop, each with its own
+    step, two different robots as columns) takes each row's steps as the one-trajectory
+    call does: the same number of accepted steps and the same states to ROUNDOFF, at the
+    output grid ``t0 + k dt``."""
     _, x0, U, _ = batch4
     robots = (params_other, _params())
     t_out = table[0]
     xp0 = jnp.stack([start[1], start[1]])
-    rows = rollout_adaptive_rows(ctjax.stack_params(list(robots)), x0[:2], xp0, table[0],
-                                 (U[:2], None), (0, None), t_out, 1e-8, 1e-10, params_axis=0)
+    dt = float(t_out[1] - t_out[0])
+    rows = ctjax.simulate(ctjax.stack_params(list(robots)), (table[0], U[:2]), dt=dt, x0=x0[:2],
+                          xp0=xp0, method="adaptive", rtol=1e-8, atol=1e-10)
+    np.testing.assert_allclose(rows.t, t_out, rtol=0, atol=1e-15)
     for i, p in enumerate(robots):
         alone = S.rollout_adaptive(p, x0[i], start[1], table[0], U[i], t_out, 1e-8, 1e-10)
         assert int(rows.n_steps[i]) == int(alone.n_steps) and int(rows.status[i]) == S.STATUS_OK

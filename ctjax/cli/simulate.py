@@ -1,6 +1,7 @@
 """Forward-dynamics simulation of the reduced model (Eq. 36) from tabulated efforts.
 
-  ctjax simulate --input E.csv [--initial S0.json] [--params P] [--dt 0.001] --output S.csv
+  ctjax simulate --input E.csv [--initial S0.json] [--params P] [--dt 0.001]
+                 [--method rk4|adaptive [--rtol 1e-8] [--atol 1e-10]] --output S.csv
 
 E.csv has columns t, T1, T2, T3, F1, F2, F3 (s; N m about the beta axes, N along the
 rails), linearly interpolated between rows; the simulation starts at the first row's t
@@ -8,8 +9,9 @@ and runs to the last row's (when dt does not divide the span, the last step pass
 by less than dt, with the efforts held at the last row's values).  S0.json gives the
 initial actuator state as keys beta1..3, b1..3 (rad, m) and dbeta1..3, db1..3 (rad/s,
 m/s); absent keys default to rest at the home pose (docs/conventions.md) with b = 0.35 m.
-Integration: fixed-step RK4, the passive coordinates closed by forward kinematics at
-every stage; --dynamics reference runs the paper's formulation as written instead of
+Integration: fixed-step RK4 (or, with --method adaptive, Dormand-Prince 5(4) with its
+local error per step below atol + rtol |x|, rows every dt s), the passive coordinates
+closed by forward kinematics at every stage; --dynamics reference runs the paper's formulation as written instead of
 ctjax.fast (the same results to round-off, about 6 times slower: 2.6 ms against 0.42 ms
 per RK4 step).
 
@@ -42,6 +44,7 @@ from ctjax.cli._common import add_alias, add_params_option, check_steps, load_pa
 from ctjax.geometry import ACTIVE_NAMES, PASSIVE_NAMES
 from ctjax.io import InputError, check_output, read_json, read_table, write_table
 from ctjax.robot import EFFORT_NAMES
+from ctjax.simulation.batch import METHODS
 from ctjax.trajectories import PATHS
 from ctjax.workspace import singularity_warning
 
@@ -74,6 +77,14 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    "this path (eq42 is the paper's) instead of --input")
     p.add_argument("--quick", action="store_true",
                    help="with --paper: 2 s horizon and dt = 0.005 s (a smoke run)")
+    p.add_argument("--method", choices=METHODS, default="rk4",
+                   help="integrator: rk4 (fixed step dt, default) or adaptive (Dormand-Prince "
+                   "5(4) with error control; dt is then the interval between output rows)")
+    p.add_argument("--rtol", type=positive_float, default=None,
+                   help="with --method adaptive: relative tolerance per step (default 1e-8)")
+    p.add_argument("--atol", type=positive_float, default=None,
+                   help="with --method adaptive: absolute tolerance per step, in the states' "
+                   "units (rad, m, rad/s, m/s; default 1e-10)")
     p.add_argument("--dynamics", choices=DYNAMICS, default="fast",
                    help="model implementation: fast (ctjax.fast, default) or reference (the "
                    "paper's formulation as written, ~6x slower); the same results to round-off")
@@ -98,7 +109,11 @@ def read_initial(path: Path) -> np.ndarray:
 
 
 def run(args: argparse.Namespace) -> int:
+    if args.method != "adaptive" and (args.rtol is not None or args.atol is not None):
+        raise ValueError("--rtol and --atol apply to --method adaptive only")
     if args.paper is not None:
+        if args.method != "rk4":
+            raise ValueError("--method adaptive applies to --input runs; the --paper pipeline runs RK4")
         return _run_paper(args)
     if args.efforts is None:
         raise ValueError("give --input E.csv (or --paper eq42 for the Fig. 9-12 pipeline)")
@@ -129,8 +144,10 @@ def run(args: argparse.Namespace) -> int:
             f"{where}: the robot does not assemble at actuators "
             f"{dict(zip(ACTIVE_NAMES, np.round(x0[:6], 6).tolist(), strict=True))} "
             f"(loop-closure residual {float(sol.residual):.3e} m); no output written")
+    tolerances = {} if args.method == "rk4" else {
+        "rtol": 1e-8 if args.rtol is None else args.rtol, "atol": 1e-10 if args.atol is None else args.atol}
     res = simulate(params, (t, u), dt=dt, n_steps=n_steps, x0=x0, xp0=np.asarray(sol.q)[:18],
-                   dynamics=args.dynamics)
+                   dynamics=args.dynamics, method=args.method, **tolerances)
     valid = np.asarray(res.valid)
     n = int(valid.sum())
     times = np.asarray(res.t)[:n]
@@ -152,8 +169,9 @@ def run(args: argparse.Namespace) -> int:
               f"{STATUS_NAMES[code]} (the next step failed); wrote {n} rows up to there "
               f"to {args.output}", file=sys.stderr)
         return 1
+    how = "" if args.method == "rk4" else f" (adaptive: {int(res.n_steps)} steps)"
     print(f"wrote {args.output}: {n} rows, t = {times[0]:.6g} .. {times[-1]:.6g} s, dt = "
-          f"{dt:g} s; max loop-closure residual {float(np.max(np.asarray(res.residual))):.2e} m")
+          f"{dt:g} s{how}; max loop-closure residual {float(np.max(np.asarray(res.residual))):.2e} m")
     return 0
 
 

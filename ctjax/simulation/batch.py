@@ -26,12 +26,17 @@ from ctjax.console import progress as progress_bar
 from ctjax.params import Params
 from ctjax.program_store import stored
 from ctjax.runtime import ensure_x64
+from ctjax.simulation.adaptive import rollout_adaptive, rollout_adaptive_rows
 from ctjax.simulation.fixed import rollout, rollout_rows
 from ctjax.simulation.inputs import Feedback, default_x0, initial_state
 from ctjax.simulation.result import SINGULAR_COND, SimulationResult
 
 __all__ = ["simulate", "effort_table", "horizon", "batch_size", "initial_states", "chunk_plan",
-           "run_chunks", "default_chunk"]
+           "run_chunks", "default_chunk", "METHODS"]
+
+# The integrators simulate runs: fixed-step RK4 (ctjax.simulation.fixed) and Dormand–Prince
+# 5(4) with error control (ctjax.simulation.adaptive).
+METHODS = ("rk4", "adaptive")
 
 
 # ----------------------------------------------------------- validate inputs
@@ -218,6 +223,47 @@ def _batched_rollout(axes: tuple, feedback, max_steps, block, cond_max, dynamics
     return stored(rows, name="rollout" if axes[0] is None else "rollout_params", key=key)
 
 
+@functools.cache
+def _single_adaptive(feedback, step_budget, cond_max, dynamics):
+    """One trajectory: :func:`~ctjax.simulation.adaptive.rollout_adaptive` with these options."""
+    def one(params, x0, xp0, table_t, table_u, t_out, rtol, atol, h0, fb_args):
+        return rollout_adaptive(params, x0, xp0, table_t, table_u, t_out, rtol, atol, fb_args, h0,
+                                feedback=feedback, max_steps=step_budget, cond_max=cond_max,
+                                dynamics=dynamics)
+
+    return stored(one, name="adaptive_one", key=(feedback, step_budget, cond_max, dynamics))
+
+
+@functools.cache
+def _batched_adaptive(axes: tuple, feedback, step_budget, cond_max, dynamics):
+    """The batch as one adaptive rollout of B rows, each with its own time and step
+    (:func:`~ctjax.simulation.adaptive.rollout_adaptive_rows`)."""
+    kw = dict(feedback=feedback, max_steps=step_budget, cond_max=cond_max, dynamics=dynamics,
+              params_axis=axes[0])
+
+    def rows(params, x0, xp0, table_u, fb_args, table_t, t_out, rtol, atol, h0):
+        return rollout_adaptive_rows(params, x0, xp0, table_t, (table_u, fb_args), axes[3:], t_out,
+                                     rtol, atol, h0, **kw)
+
+    return stored(rows, name="adaptive_rows", key=(axes, feedback, step_budget, cond_max, dynamics))
+
+
+def output_times(t0: float, dt: float, n_steps: int, rows: int) -> jax.Array:
+    """The adaptive integrator's output times ``t0 + k dt`` (k = 0 … n_steps), padded to
+    ``rows`` by repeating the last: intervals of length zero, which take no step."""
+    t = t0 + dt * np.arange(n_steps + 1)
+    return jnp.asarray(np.concatenate([t, np.full(rows - t.shape[0], t[-1])]))
+
+
+def _check_tolerances(rtol, atol, step_budget) -> None:
+    for name, v in (("rtol", rtol), ("atol", atol)):
+        if isinstance(v, bool) or not isinstance(v, (int, float, np.floating)) or not (
+                math.isfinite(v) and v > 0):
+            raise ValueError(f"{name} must be a positive number, got {v!r}")
+    if isinstance(step_budget, bool) or not isinstance(step_budget, (int, np.integer)) or step_budget < 1:
+        raise ValueError(f"step_budget must be a positive whole number of steps, got {step_budget!r}")
+
+
 def run_chunks(fn, plan: ChunkPlan, B: int, batched_args: list, axes: tuple, shared: tuple,
                mesh=None, progress_on: bool = False) -> list[SimulationResult]:
     """Call ``fn(*batched_args_chunk, *shared)`` on each chunk of rows (padded to the
@@ -272,15 +318,22 @@ def simulate(
     block: int = 32,
     cond_max: float | None = SINGULAR_COND,
     dynamics: str = "fast",
+    method: str = "rk4",
+    rtol: float = 1e-8,
+    atol: float = 1e-10,
+    step_budget: int = 100_000,
 ) -> SimulationResult:
-    """Fixed-step RK4 simulation, one trajectory or a batch (Eq. 36).
+    """Simulation of the reduced model (Eq. 36), one trajectory or a batch: fixed-step RK4
+    (``method="rk4"``, the default) or Dormand–Prince 5(4) with error control
+    (``method="adaptive"``).
 
     Args:
       params: ``Params``, or batched ``Params`` (:func:`ctjax.stack_params`, leading
         axis B) for a parameter sweep in one call.
       efforts: ``(table_t (K,), table_u (K, 6) or (B, K, 6))``, efforts
         ``[T1, T2, T3, F1, F2, F3]`` (N·m, N) at times (s), linearly interpolated.
-      dt: step (s).  ``duration`` (s) or ``n_steps``: horizon (default: to the last
+      dt: step (s); with ``method="adaptive"`` the interval between output rows, each
+        reached exactly.  ``duration`` (s) or ``n_steps``: horizon (default: to the last
         row of the table).  ``t0``: start time (default the first row's time).
       x0: initial states (12,) or (B, 12) (default: rest at home with b = 0.35 m);
         ``xp0`` passive coordinates or guesses, (18,) or (B, 18) (default from forward
@@ -309,12 +362,28 @@ def simulate(
       dynamics: ``"fast"`` (:mod:`ctjax.fast`, the default) or ``"reference"`` (the
         paper's formulation as written; 6× slower for one trajectory, 15× for a batch of
         64): the same model to round-off (:func:`ctjax.backend.backend`).
+      method: ``"rk4"`` or ``"adaptive"``: :func:`ctjax.rollout_adaptive`'s integrator, the
+        local error of each step kept below ``atol + rtol·|x|`` (rms over the 12 states;
+        ``rtol`` relative, ``atol`` in the states' units, m, rad, m/s, rad/s), each row of a
+        batch with its own steps, all rows stepped together in the fast path's batch layout
+        (about 2.5 times less time per trajectory than ``vmap`` of one).  At most
+        ``step_budget`` steps (accepted and rejected) per trajectory, else
+        ``STATUS_STEP_BUDGET``.  Forward-mode only (a ``while_loop``: no ``jax.grad``);
+        ``max_steps`` and ``block`` are RK4's.
 
     Returns:
       :class:`SimulationResult` with batch axis B first when batched.
     """
     ensure_x64()
     be = backend(dynamics)  # a bad name fails here, before any compilation
+    if method not in METHODS:
+        raise ValueError(f"method must be one of {METHODS}, got {method!r}")
+    adaptive = method == "adaptive"
+    if adaptive:
+        _check_tolerances(rtol, atol, step_budget)
+        if max_steps is not None:
+            raise ValueError("max_steps sets the length of RK4's scan; method='adaptive' bounds "
+                             "its steps with step_budget")
     table_t, table_u = effort_table(efforts)
     fixed_length = max_steps is not None
     t0, n_steps, max_steps = horizon(table_t, dt, duration, n_steps, t0, max_steps)
@@ -326,8 +395,14 @@ def simulate(
     if not fixed_length:
         max_steps = size_class(n_steps)
     done = (lambda r: r) if fixed_length else (lambda r: trim_rows(r, n_steps + 1))
+    if adaptive:
+        tol = tuple(jnp.asarray(v, jnp.float64) for v in (rtol, atol, min(dt, 1e-3)))  # and h0
+        t_out = output_times(t0, dt, n_steps, max_steps + 1)
     if not batch:
         x0_, xp0_ = initial_state(params, x0, xp0, dynamics)
+        if adaptive:
+            one = _single_adaptive(feedback, step_budget, cond_max, dynamics)
+            return done(one(params, x0_, xp0_, table_t, table_u, t_out, *tol, feedback_args))
         one = _single_rollout(feedback, max_steps, block, cond_max, dynamics)
         return done(one(params, x0_, xp0_, table_t, table_u, dt, n_steps, feedback_args, t0))
 
@@ -341,7 +416,12 @@ def simulate(
                              f"{B}; got shapes {bad}")
     axes = (0 if _is_batched_params(params) else None, 0, 0, 0 if table_u.ndim == 3 else None,
             0 if feedback_args_batched else None)
-    fn = _batched_rollout(axes, feedback, max_steps, block, cond_max, dynamics)
+    if adaptive:
+        fn = _batched_adaptive(axes, feedback, step_budget, cond_max, dynamics)
+        shared = (table_t, t_out, *tol)
+    else:
+        fn = _batched_rollout(axes, feedback, max_steps, block, cond_max, dynamics)
+        shared = (table_t, dt, n_steps, t0)
     plan = chunk_plan(be, B, chunk_size, 1 if mesh is None else mesh.devices.size)
     if be.batched_lapack and len(jax.devices()) > 1:
         warnings.warn(
@@ -349,6 +429,6 @@ def simulate(
             "and singularity checks call jaxlib's batched LAPACK kernels, which can then "
             "deadlock (a call that never returns); the default dynamics='fast' calls none",
             RuntimeWarning, stacklevel=2)
-    outs = run_chunks(fn, plan, B, [params, x0, xp0, table_u, feedback_args], axes,
-                      (table_t, dt, n_steps, t0), mesh=mesh, progress_on=progress)
+    outs = run_chunks(fn, plan, B, [params, x0, xp0, table_u, feedback_args], axes, shared,
+                      mesh=mesh, progress_on=progress)
     return done(_assemble(outs))
