@@ -44,6 +44,7 @@ from ctjax.cli._common import add_alias, add_params_option, check_steps, load_pa
 from ctjax.geometry import ACTIVE_NAMES, PASSIVE_NAMES
 from ctjax.io import InputError, check_output, read_json, read_table, write_table
 from ctjax.robot import EFFORT_NAMES
+from ctjax.simulation.adaptive import ATOL, RTOL
 from ctjax.simulation.batch import METHODS
 from ctjax.trajectories import PATHS
 from ctjax.workspace import singularity_warning
@@ -81,10 +82,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="integrator: rk4 (fixed step dt, default) or adaptive (Dormand-Prince "
                    "5(4) with error control; dt is then the interval between output rows)")
     p.add_argument("--rtol", type=positive_float, default=None,
-                   help="with --method adaptive: relative tolerance per step (default 1e-8)")
+                   help=f"with --method adaptive: relative tolerance per step (default {RTOL:g})")
     p.add_argument("--atol", type=positive_float, default=None,
                    help="with --method adaptive: absolute tolerance per step, in the states' "
-                   "units (rad, m, rad/s, m/s; default 1e-10)")
+                   f"units (rad, m, rad/s, m/s; default {ATOL:g})")
     p.add_argument("--dynamics", choices=DYNAMICS, default="fast",
                    help="model implementation: fast (ctjax.fast, default) or reference (the "
                    "paper's formulation as written, ~6x slower); the same results to round-off")
@@ -144,8 +145,7 @@ def run(args: argparse.Namespace) -> int:
             f"{where}: the robot does not assemble at actuators "
             f"{dict(zip(ACTIVE_NAMES, np.round(x0[:6], 6).tolist(), strict=True))} "
             f"(loop-closure residual {float(sol.residual):.3e} m); no output written")
-    tolerances = {} if args.method == "rk4" else {
-        "rtol": 1e-8 if args.rtol is None else args.rtol, "atol": 1e-10 if args.atol is None else args.atol}
+    tolerances = {k: v for k, v in (("rtol", args.rtol), ("atol", args.atol)) if v is not None}
     res = simulate(params, (t, u), dt=dt, n_steps=n_steps, x0=x0, xp0=np.asarray(sol.q)[:18],
                    dynamics=args.dynamics, method=args.method, **tolerances)
     valid = np.asarray(res.valid)

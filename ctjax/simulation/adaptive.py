@@ -16,7 +16,13 @@ from ctjax.simulation.inputs import Feedback, efforts_row
 from ctjax.simulation.result import SINGULAR_COND, STATUS_OK, STATUS_STEP_BUDGET, SimulationResult
 from ctjax.simulation.screen import classify, loop_residual_rows
 
-__all__ = ["rollout_adaptive", "rollout_adaptive_rows"]
+__all__ = ["rollout_adaptive", "rollout_adaptive_rows", "RTOL", "ATOL", "H0"]
+
+# Default tolerances of the local error per step (relative; absolute, in the states' units:
+# rad, m, rad/s, m/s) and the first step's length (s), for every adaptive entry point.
+RTOL = 1e-8
+ATOL = 1e-10
+H0 = 1e-3
 
 _DP_C = np.array([0.0, 1 / 5, 3 / 10, 4 / 5, 8 / 9, 1.0, 1.0])
 _DP_A = np.array([
@@ -41,10 +47,10 @@ def rollout_adaptive(
     table_t: jax.Array,
     table_u: jax.Array,
     t_out: jax.Array,
-    rtol: float = 1e-8,
-    atol: float = 1e-10,
+    rtol: float = RTOL,
+    atol: float = ATOL,
     fb_args: Any = None,
-    h0: float = 1e-3,
+    h0: float = H0,
     *,
     feedback: Feedback | None = None,
     max_steps: int = 100_000,
@@ -73,7 +79,7 @@ def rollout_adaptive(
     return res._replace(**{k: getattr(res, k)[0] for k in res._fields if k != "t"})
 
 
-def rollout_adaptive_rows(params, x0, xp0, table_t, data, data_axes, t_out, rtol, atol, h0=1e-3, *,
+def rollout_adaptive_rows(params, x0, xp0, table_t, data, data_axes, t_out, rtol, atol, h0=H0, *,
                           feedback=None, max_steps=100_000, cond_max=SINGULAR_COND,
                           dynamics="fast", params_axis=None) -> SimulationResult:
     """:func:`rollout_adaptive` of a batch of rows, each with its own time, step and status:

@@ -26,7 +26,7 @@ from ctjax.console import progress as progress_bar
 from ctjax.params import Params
 from ctjax.program_store import stored
 from ctjax.runtime import ensure_x64
-from ctjax.simulation.adaptive import rollout_adaptive, rollout_adaptive_rows
+from ctjax.simulation.adaptive import ATOL, H0, RTOL, rollout_adaptive, rollout_adaptive_rows
 from ctjax.simulation.fixed import rollout, rollout_rows
 from ctjax.simulation.inputs import Feedback, default_x0, initial_state
 from ctjax.simulation.result import SINGULAR_COND, SimulationResult
@@ -319,8 +319,8 @@ def simulate(
     cond_max: float | None = SINGULAR_COND,
     dynamics: str = "fast",
     method: str = "rk4",
-    rtol: float = 1e-8,
-    atol: float = 1e-10,
+    rtol: float = RTOL,
+    atol: float = ATOL,
     step_budget: int = 100_000,
 ) -> SimulationResult:
     """Simulation of the reduced model (Eq. 36), one trajectory or a batch: fixed-step RK4
@@ -396,7 +396,8 @@ def simulate(
         max_steps = size_class(n_steps)
     done = (lambda r: r) if fixed_length else (lambda r: trim_rows(r, n_steps + 1))
     if adaptive:
-        tol = tuple(jnp.asarray(v, jnp.float64) for v in (rtol, atol, min(dt, 1e-3)))  # and h0
+        # rtol, atol and the first step, traced: another tolerance is the same program
+        tol = tuple(jnp.asarray(v, jnp.float64) for v in (rtol, atol, min(dt, H0)))
         t_out = output_times(t0, dt, n_steps, max_steps + 1)
     if not batch:
         x0_, xp0_ = initial_state(params, x0, xp0, dynamics)
