@@ -38,7 +38,9 @@ RK4 step and the inverse dynamics at batch 1024, and the peers; it keeps every k
 robot's 27 leaves as arguments), with the robot fixed and of the RK4 step, and (d), the
 rollout gradient, whose compile alone takes about 40 s.
 ``--tiny``: tiny sizes, every section (the rollout gradient included), peers still measured;
-a check that every code path runs (the CI smoke test runs ``--quick``).
+a check that every code path runs (the CI smoke test runs ``--quick --cache``).
+``--cache``: compiled programs from and to ctjax's disk cache (``ctjax.configure``), so that a
+second run skips XLA; its ``compile_s`` then time tracing and cache loads, not compiles.
 """
 
 from __future__ import annotations
@@ -564,7 +566,6 @@ CONFIGS = {
 
 
 def main(argv=None) -> dict:
-    ctjax.configure(cache=False)  # one XLA thread; no disk cache: compile times are measured
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--quick", action="store_true",
@@ -576,14 +577,18 @@ def main(argv=None) -> dict:
     ap.add_argument("--devices", type=int, default=os.cpu_count() or 1,
                     help="CPU devices to split ctjax's batches over (default: one per core; "
                          "mujoco.rollout uses one thread per core)")
+    ap.add_argument("--cache", action="store_true",
+                    help="use ctjax's disk cache of compiled programs (then compile_s times loads, "
+                         "not compiles; default: no cache, compiles are measured)")
     args = ap.parse_args(argv)
+    ctjax.configure(cache=args.cache)  # one XLA thread; the cache only when asked
     _use_cpu_devices(args.devices)
     mode = "tiny" if args.tiny else "quick" if args.quick else "full"
     cfg = CONFIGS[mode]
     t_start = time.perf_counter()
     params = ctjax.Params.paper()
-    out = {"mode": mode, "config": cfg, "fd_eval_us": {}, "rk4_step_us": {}, "id_us": {},
-           "compile_s": {}, "memory_mb": {}, "peers": {}, "machine": machine()}
+    out = {"mode": mode, "config": cfg, "disk_cache": args.cache, "fd_eval_us": {}, "rk4_step_us": {},
+           "id_us": {}, "compile_s": {}, "memory_mb": {}, "peers": {}, "machine": machine()}
     Q, XAD, _ = bench_ctjax(params, cfg, out)
     bench_simulate(params, cfg, out)
     bench_mujoco(params, cfg, out, Q[0])

@@ -37,7 +37,7 @@ def test_benchmark_quick_smoke(tmp_path):
     out = tmp_path / "bench.json"
     env = dict(os.environ, PYTHONPATH=str(ROOT))
     run = subprocess.run([sys.executable, str(ROOT / "benchmarks" / "run.py"), "--quick",
-                          "--json", str(out)], capture_output=True, text=True, env=env,
+                          "--cache", "--json", str(out)], capture_output=True, text=True, env=env,
                          timeout=600)
     assert run.returncode == 0, run.stderr[-3000:]
     data = json.loads(out.read_text())
@@ -48,7 +48,7 @@ def test_benchmark_quick_smoke(tmp_path):
         assert key in data["rk4_step_us"], key
     assert data["fd_eval_us"]["ctjax_b1024"] > 0 and data["rk4_step_us"]["ctjax_b1024"] > 0
     assert "grad_over_forward" in data and data["rollout"]["steps"] is None
-    assert data["compile_s"] and "machine" in data
+    assert data["compile_s"] and "machine" in data and data["disk_cache"] is True
     assert data["fd_max_abs_diff_vs_reference"] < FD_AGREE
     assert "| quantity |" in run.stdout
 

@@ -106,6 +106,9 @@ def test_jax_solution_feasible(jax_solution, params, goal):
 
 # two programs of the same RK4 step (one-step loop against the unrolled step) on O(1) states
 DENSE_ROUND_OFF = 1e-12
+# IPOPT in checking mode from a KKT point of its NLP: one iteration here; a few allow for its
+# restoration of tiny multiplier errors, far from the ~11 of a solve from the shared start
+WARM_CHECK_ITERATIONS = 3
 
 
 def test_dense_motion_steps_each_segment_from_its_node(params, jax_solution):
@@ -134,18 +137,19 @@ def test_dense_motion_steps_each_segment_from_its_node(params, jax_solution):
 
 
 def test_same_optimum_as_ipopt(jax_solution, params, goal, init):
-    """ctjax's solver and IPOPT on the same discretised problem: same cost, both feasible."""
+    """ctjax's answer is a KKT point of the root-finder IPOPT formulation (CasADi's own model
+    and derivatives): IPOPT started there in its checking mode (barrier 1e-9, no bound push)
+    meets its tolerance 1e-10 on the KKT conditions within WARM_CHECK_ITERATIONS, at the same
+    cost and efforts.  Its Hessian is L-BFGS's (the termination test is first order; CasADi's
+    exact Hessian through the root finder would take most of the test's time to build).  A
+    point not optimal for that NLP would take an interior-point path away from it; how IPOPT
+    reaches this optimum from the shared start is checked for the lifted formulation below."""
     from ctjax.ipopt_baseline import IpoptBaseline
 
-    ip = IpoptBaseline(params, SMALL).solve(np.asarray(goal), init)
-    assert ip.success, ip.status
-    assert ip.violation <= FEASIBLE
-    assert float(jax_solution.violation) <= FEASIBLE
-    rel = abs(float(jax_solution.cost) - ip.cost) / ip.cost
-    assert rel < SAME_OPTIMUM, (float(jax_solution.cost), ip.cost)
-    # the efforts themselves agree too (a strictly convex cost has one minimiser nearby)
-    peak = np.abs(ip.efforts).max()
-    assert np.abs(np.asarray(jax_solution.efforts) - ip.efforts).max() <= 1e-2 * peak
+    start = (np.asarray(jax_solution.efforts), np.asarray(jax_solution.nodes), np.asarray(init[2]))
+    ip = IpoptBaseline(params, SMALL, hessian="limited-memory").solve(np.asarray(goal), start, warm=True)
+    _assert_baseline_at_ctjax_optimum(ip, jax_solution)
+    assert ip.iterations <= WARM_CHECK_ITERATIONS, ip.iterations
 
 
 def _assert_baseline_at_ctjax_optimum(res, jax_solution):

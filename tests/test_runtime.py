@@ -68,10 +68,11 @@ def test_batched_lapack_solves_do_not_deadlock():
 
 # The reference inverse dynamics along Eq. 42 (2001 rows) in a process with two CPU devices, where
 # a sweep or a ``mesh=`` simulation starts; its vmapped solves (batched LAPACK) hung there in 2
-# runs of 2 before it solved one row per loop step.
+# runs of 2 before it solved one row per loop step.  (The hang was in running the program, so
+# its compiled form may come from the cache.)
 TWO_DEVICE_PATH = textwrap.dedent("""
     import ctjax
-    ctjax.configure(cache=False)
+    ctjax.configure()
     import jax, numpy as np
     jax.config.update("jax_num_cpu_devices", 2)
     from ctjax.trajectories import sample

@@ -84,15 +84,18 @@ def _batch_inputs(start, table):
 
 @pytest.fixture(scope="module")
 def sharded_subprocess(tmp_path_factory, params, table, start):
-    """The batch of ``batch4`` split over 4 host devices, in its own process (the XLA flag
-    must precede importing jax); started early so that it compiles meanwhile."""
+    """The batch of ``batch4`` split over 4 host devices, in its own process (the device count
+    is read when JAX starts; ``JAX_NUM_CPU_DEVICES`` leaves the suite's XLA flags as they are,
+    and ``configure()`` shares the compiled programs through the cache); started early so that
+    it compiles meanwhile."""
     folder = tmp_path_factory.mktemp("sharded")
     x0, U = _batch_inputs(start, table)
     np.savez(folder / "inputs.npz", x0=x0, U=U, xp0=start[1], t=table[0])
     script = textwrap.dedent(f"""
         import warnings
-        import jax, numpy as np
         import ctjax
+        ctjax.configure()
+        import jax, numpy as np
         from ctjax import simulation as S
         warnings.simplefilter("ignore")
         assert len(jax.devices()) == 4, jax.devices()
@@ -124,7 +127,7 @@ def sharded_subprocess(tmp_path_factory, params, table, start):
                  devices=len(r.x.sharding.device_set), step_diff=step_diff,
                  flags=np.array(flags))
     """)
-    proc = start_script(script, XLA_FLAGS="--xla_force_host_platform_device_count=4")
+    proc = start_script(script, JAX_NUM_CPU_DEVICES="4")
     yield proc, folder / "out.npz"
     if proc.poll() is None:
         proc.kill()
