@@ -106,8 +106,8 @@ def test_jax_solution_feasible(jax_solution, params, goal):
 
 # two programs of the same RK4 step (one-step loop against the unrolled step) on O(1) states
 DENSE_ROUND_OFF = 1e-12
-# IPOPT in checking mode from a KKT point of its NLP: one iteration here; a few allow for its
-# restoration of tiny multiplier errors, far from the ~11 of a solve from the shared start
+# IPOPT in checking mode from a KKT point of its NLP: none here; a few allow for round-off,
+# far from the ~37 of a start 0.1 % off
 WARM_CHECK_ITERATIONS = 3
 
 
@@ -138,16 +138,19 @@ def test_dense_motion_steps_each_segment_from_its_node(params, jax_solution):
 
 def test_same_optimum_as_ipopt(jax_solution, params, goal, init):
     """ctjax's answer is a KKT point of the root-finder IPOPT formulation (CasADi's own model
-    and derivatives): IPOPT started there in its checking mode (barrier 1e-9, no bound push)
-    meets its tolerance 1e-10 on the KKT conditions within WARM_CHECK_ITERATIONS, at the same
-    cost and efforts.  Its Hessian is L-BFGS's (the termination test is first order; CasADi's
-    exact Hessian through the root finder would take most of the test's time to build).  A
-    point not optimal for that NLP would take an interior-point path away from it; how IPOPT
-    reaches this optimum from the shared start is checked for the lifted formulation below."""
+    and derivatives): IPOPT started there in its checking mode (barrier 1e-9, no bound push),
+    with ctjax's own feasibility tolerance 1e-9 (IPOPT's 1e-10 would ask for more than ctjax
+    stops at, and takes 1 to 10 iterations depending on round-off), stops within
+    WARM_CHECK_ITERATIONS at the same cost and efforts.  Its Hessian is L-BFGS's (the
+    termination test is first order; CasADi's exact Hessian through the root finder would take
+    most of the test's time to build).  A start 0.1 % off in the efforts takes about 37
+    iterations; how IPOPT reaches this optimum from the shared start is checked for the lifted
+    formulation below."""
     from ctjax.ipopt_baseline import IpoptBaseline
 
     start = (np.asarray(jax_solution.efforts), np.asarray(jax_solution.nodes), np.asarray(init[2]))
-    ip = IpoptBaseline(params, SMALL, hessian="limited-memory").solve(np.asarray(goal), start, warm=True)
+    ip = IpoptBaseline(params, SMALL, hessian="limited-memory", tol=1e-9).solve(np.asarray(goal), start,
+                                                                                warm=True)
     _assert_baseline_at_ctjax_optimum(ip, jax_solution)
     assert ip.iterations <= WARM_CHECK_ITERATIONS, ip.iterations
 
