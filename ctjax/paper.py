@@ -99,7 +99,8 @@ def paper_pd_gains(params: Params, omega: float = 30.0, zeta: float = 1.0,
 
 @functools.cache
 def _reduced_model_jit(dynamics: str):
-    return jax.jit(backend(dynamics).reduced_model)
+    # kept on disk once traced, as the state Jacobians (a sweep's every process needs its gains)
+    return stored(backend(dynamics).reduced_model, name="reduced_model", key=dynamics)
 
 
 def paper_forward_check(

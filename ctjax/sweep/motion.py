@@ -121,8 +121,23 @@ def _functions(efforts_key: bytes, desired_key: bytes | None, feedback: bool):
     objects for the same tables, so a second sweep in a process reuses the compiled programs."""
     table = tuple(jnp.asarray(a) for a in _TABLES[efforts_key])
     path = None if desired_key is None else hermite_path(*_TABLES[desired_key])
-    law = ctjax.pd_feedback(path) if feedback else None
+    law = _NamedLaw(ctjax.pd_feedback(path), f"pd_feedback(hermite_path {desired_key.hex()})") if feedback else None
     return table, path, law, jax.jit(functools.partial(_metrics, table, path, law))
+
+
+class _NamedLaw:
+    """A feedback law whose ``repr`` is its content (the desired table's SHA-256), not its
+    address: the simulation's programs, which close over the table, are then kept on disk by
+    :mod:`ctjax.program_store` under that name, and the next process loads them."""
+
+    def __init__(self, law, name: str):
+        self._law, self._name = law, name
+
+    def __call__(self, t, x, args):
+        return self._law(t, x, args)
+
+    def __repr__(self) -> str:
+        return self._name
 
 
 def _metrics(table, path, feedback, x, valid, t, gains):
