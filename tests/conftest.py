@@ -16,10 +16,12 @@ import pytest
 import ctjax
 
 # The suite compiles some 400 distinct programs and runs most of them a few times: LLVM at
-# optimisation level 0 compiles them with about 30 % less CPU time (the whole cold run 28 -> 20
-# CPU-minutes) while they run slower (the small solver's solve 2.6x), a trade that pays here
-# and nowhere else (the command line keeps XLA's default).  Set before JAX starts its backend,
-# inherited by the commands the tests start; a level the user set is kept.
+# optimisation level 0 compiles them with much less CPU time while they run slower (the small
+# solver's solve 2.3x, the workspace grid 4x), a trade that pays here and nowhere else (the
+# command line keeps XLA's default).  Whole suite, 2-core machine: 11 min 52 s with an empty
+# cache at level 0 against 17 min 54 s at XLA's default, and 4 min 54 s against 6 min 1 s
+# with a warm one.  Set before JAX starts its backend, inherited by the commands the tests
+# start; a level the user set is kept.
 if "xla_backend_optimization_level" not in os.environ.get("XLA_FLAGS", ""):
     os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + " --xla_backend_optimization_level=0").strip()
 
