@@ -70,6 +70,22 @@ def test_loop_residual_matches_geometry(params, states):
                ctjax.constraint_residual(params, perturbed), 1e-14, "f(q)")
 
 
+# J_p in closed form against forward mode through the residuals and the reference's Jacobian:
+# entries of order 1 (m/rad and unit columns), a few operations each, so round-off.
+TOL_JP = 1e-13
+
+
+def test_passive_jacobian_closed_form_equals_autodiff(params, states):
+    """``fast.passive_constraint_jacobian`` (closed form) is ∂f/∂q_p: equal to the JVPs of
+    the closed-form residuals and to the reference ``split_jacobian``, at closed states and
+    off the constraint manifold (the formula holds for the residual anywhere)."""
+    for q in [*states["q"][:3], states["q"][3] + 0.01]:
+        J = fast.passive_constraint_jacobian(params, q)
+        by_jvp = jax.jacfwd(lambda xp, q=q: fast.loop_residual(params, jnp.concatenate([xp, q[18:]])))(q[:18])
+        _close(J, by_jvp, TOL_JP, "J_p (forward mode)")
+        _close(J, ctjax.split_jacobian(params, q)[0], TOL_JP, "J_p (reference)")
+
+
 # cond(J_p): the same 18×18 matrix to round-off (1e-14 relative), so its singular values
 # agree to about cond·1e-14; near the threshold (1e5) that is still 1e-9 relative.
 RTOL_COND = 1e-9

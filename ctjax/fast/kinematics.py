@@ -218,13 +218,48 @@ def loop_residual(params: Params, q: jax.Array) -> jax.Array:
     return _loop_residual(params, jnp.asarray(q, dtype=jnp.float64)[:, None])[:, 0]
 
 
+def _euler_axes(R, phi):
+    """World axes ``(R e_x, Rz(φ) e_y, e_z)`` of the Euler-angle rates ``(ψ̇, θ̇, φ̇)``
+    (:func:`_euler_rates`), so that ``∂(R v)/∂angle_k = axis_k × (R v)``."""
+    cf, sf = jnp.cos(phi), jnp.sin(phi)
+    zero = jnp.zeros_like(cf)
+    return (R[0], (-sf, cf, zero), (zero, zero, zero + 1.0))
+
+
+def _passive_jacobian(params: Params, q: jax.Array) -> jax.Array:
+    """``J_p`` (18, 18, batch) at ``q`` (24, batch), in closed form from the residuals of
+    :func:`_residuals`: a tip rides rigidly on P (columns of ``p_P``: ``I``; of P's angles:
+    ``axis_k × r``), each link angle turns its tip by ``−l x`` (its own leg only), and an
+    upper tip is measured from Q's joint (``−I``, ``−axis_k × s``)."""
+    g = _geometry(params, _cfg(q))
+    eP, eQ = _euler_axes(g.RP, q[11]), _euler_axes(g.RQ, q[5])
+    zero = jnp.zeros((3, 3) + jnp.shape(q)[1:])
+    unit = [zero.at[:, k].set(1.0) for k in range(3)]
+    leg = [jnp.asarray(np.eye(3)[:, j][:, None, None]) for j in range(3)]
+
+    def legs(v):  # V3 over legs → (3 legs, 3 components, batch)
+        return jnp.stack(jnp.broadcast_arrays(*v), 1)
+
+    def half(link, length, turn_P, angle_cols, q_cols):
+        cols = ([zero] * 6 if q_cols is None else q_cols) + unit + turn_P
+        tip = legs(_mul(-length, link.x))
+        turn = [tip * leg[j] for j in range(3)]
+        cols += (turn + [zero] * 3) if angle_cols == "upper" else ([zero] * 3 + turn)
+        return jnp.stack(cols, 2).reshape((9, 18) + jnp.shape(q)[1:])
+
+    lo = half(g.lo, _length(params, "Ld"), [legs(_cross(_expand(e), g.lo.r)) for e in eP], "lower", None)
+    q_cols = [-u for u in unit] + [-legs(_cross(_expand(e), g.s)) for e in eQ]
+    up = half(g.up, _length(params, "Lu"), [legs(_cross(_expand(e), g.up.r)) for e in eP], "upper", q_cols)
+    return jnp.concatenate([lo, up])
+
+
 @public(shapes={"q": (24,)})
 def passive_constraint_jacobian(params: Params, q: jax.Array) -> jax.Array:
     """``J_p = ∂f/∂q_p`` (18, 18) at ``q`` (24,): the first block of
-    :func:`ctjax.kinematics.split_jacobian`, by forward mode through the closed-form
-    residuals (:func:`loop_residual`, equal to the reference's ``f``)."""
-    q = jnp.asarray(q, dtype=jnp.float64)
-    return jax.jacfwd(lambda xp: loop_residual(params, jnp.concatenate([xp, q[18:]])))(q[:18])
+    :func:`ctjax.kinematics.split_jacobian`, in closed form (:func:`_passive_jacobian`; the
+    forward-mode derivative of :func:`loop_residual`, which equals the reference's ``f``,
+    to round-off, at about a fifth of its cost)."""
+    return _passive_jacobian(params, jnp.asarray(q, dtype=jnp.float64)[:, None])[..., 0]
 
 
 @public(shapes={"q": (24,)})
