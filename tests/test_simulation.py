@@ -104,6 +104,11 @@ def sharded_subprocess(tmp_path_factory, params, table, start):
         mesh = jax.sharding.Mesh(np.array(jax.devices()), ("batch",))
         r = S.simulate(P, (d["t"], d["U"]), x0=d["x0"], xp0=d["xp0"], dt={DT_COARSE[0]},
                        n_steps=8, max_steps={MAX_STEPS}, mesh=mesh)
+        # the adaptive integrator's rows split the same way: each device's rows alone
+        ad = [S.simulate(P, (d["t"], d["U"]), x0=d["x0"], xp0=d["xp0"], dt={DT_COARSE[0]}, n_steps=8,
+                         method="adaptive", mesh=m) for m in (mesh, None)]
+        adaptive_diff = float(np.max(np.abs(np.asarray(ad[0].x) - np.asarray(ad[1].x))))
+        adaptive_steps = (np.asarray(ad[0].n_steps) == np.asarray(ad[1].n_steps)).all()
         # the fast batched RK4 step under shard_map, with its default (varying-axis) checks
         from ctjax import fast
         p = ctjax.Params.paper()
@@ -125,6 +130,7 @@ def sharded_subprocess(tmp_path_factory, params, table, start):
         flags = [bool(np.all(screen(qs, c))) for c in (10.0, 1e5) * 10]
         np.savez({str(folder / "out.npz")!r}, x=np.asarray(r.x), status=np.asarray(r.status),
                  devices=len(r.x.sharding.device_set), step_diff=step_diff,
+                 adaptive_diff=adaptive_diff, adaptive_steps=adaptive_steps,
                  flags=np.array(flags))
     """)
     proc = start_script(script, JAX_NUM_CPU_DEVICES="4")
@@ -369,6 +375,8 @@ def test_sharded_equals_one_at_a_time(sharded_subprocess, batch4):
         np.testing.assert_allclose(r["x"][i], one.x, rtol=0, atol=ROUNDOFF)
     # fast.rk4_step_batch compiles under shard_map's checks and splitting rows changes nothing
     assert float(r["step_diff"]) <= ROUNDOFF
+    # nor for the adaptive integrator: the same accepted steps and states on 4 devices as on 1
+    assert bool(r["adaptive_steps"]) and float(r["adaptive_diff"]) <= ROUNDOFF
     # the screen returned (no deadlock), flagging all rows at cond_max = 10 (cond ≈ 20 at
     # home) and none at 1e5
     assert r["flags"].tolist() == [True, False] * 10

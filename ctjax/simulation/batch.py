@@ -264,10 +264,31 @@ def _check_tolerances(rtol, atol, step_budget) -> None:
         raise ValueError(f"step_budget must be a positive whole number of steps, got {step_budget!r}")
 
 
+@functools.cache
+def _split_rows(fn, mesh, axes: tuple, n_shared: int):
+    """``fn`` (a stored rows program: every output row depends on its input row only, the
+    result's ``t`` on the shared arguments only) as one ``shard_map`` over ``mesh``'s axis:
+    each device runs its rows' loop alone, where sharding propagation of the one program
+    made every step of every device wait on the others (the rows' loop conditions reduce
+    over the batch)."""
+    from jax.sharding import PartitionSpec
+
+    rows, same = PartitionSpec(mesh.axis_names[0]), PartitionSpec()
+    in_specs = tuple(rows if ax == 0 else same for ax in axes) + (same,) * n_shared
+    out_specs = SimulationResult(*(same if name == "t" else rows for name in SimulationResult._fields))
+    # check_vma=False: the rows' loops hold arrays made inside (their statuses) beside the
+    # device's rows; no collective runs, so per-device values are all there is to check
+    return jax.jit(jax.shard_map(fn.__wrapped__, mesh=mesh, in_specs=in_specs, out_specs=out_specs,
+                                 check_vma=False))
+
+
 def run_chunks(fn, plan: ChunkPlan, B: int, batched_args: list, axes: tuple, shared: tuple,
                mesh=None, progress_on: bool = False) -> list[SimulationResult]:
     """Call ``fn(*batched_args_chunk, *shared)`` on each chunk of rows (padded to the
-    chunk, sharded over ``mesh``); returns the chunks' results, trimmed to their rows."""
+    chunk; with ``mesh``, its rows split over the mesh's devices, :func:`_split_rows`);
+    returns the chunks' results, trimmed to their rows."""
+    if mesh is not None:
+        fn = _split_rows(fn, mesh, tuple(axes), len(shared))
     outs = []
     bar = progress_bar(plan.n_chunks, f"simulate ({B} trajectories)", "chunks", enabled=progress_on)
     for c in range(plan.n_chunks):
@@ -350,7 +371,8 @@ def simulate(
         for the reference.  The chunks' results are concatenated: peak memory about
         twice the result's.
       mesh: a 1-D ``jax.sharding.Mesh``: each chunk is split over its devices along the
-        batch axis (``NamedSharding``); the batch is padded to a multiple of the mesh.
+        batch axis (``NamedSharding``), each device running its rows' loop alone
+        (``shard_map``); the batch is padded to a multiple of the mesh.
         (``dynamics="reference"`` warns in a process with several CPU devices: jaxlib's
         batched LAPACK kernels, which the reference calls, can deadlock there.)
       max_steps: static scan length; the output then has ``max_steps + 1`` rows.  By
