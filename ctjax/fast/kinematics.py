@@ -256,9 +256,10 @@ def _passive_jacobian(params: Params, q: jax.Array) -> jax.Array:
 @public(shapes={"q": (24,)})
 def passive_constraint_jacobian(params: Params, q: jax.Array) -> jax.Array:
     """``J_p = ∂f/∂q_p`` (18, 18) at ``q`` (24,): the first block of
-    :func:`ctjax.kinematics.split_jacobian`, in closed form (:func:`_passive_jacobian`; the
-    forward-mode derivative of :func:`loop_residual`, which equals the reference's ``f``,
-    to round-off, at about a fifth of its cost)."""
+    :func:`ctjax.kinematics.split_jacobian`, in closed form (:func:`_passive_jacobian`):
+    the forward-mode derivative of :func:`loop_residual` (which equals the reference's
+    ``f``) to round-off, without its 18 tangents; the simulator's singularity screen reads
+    it every step."""
     return _passive_jacobian(params, jnp.asarray(q, dtype=jnp.float64)[:, None])[..., 0]
 
 

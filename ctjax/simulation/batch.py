@@ -268,9 +268,9 @@ def _check_tolerances(rtol, atol, step_budget) -> None:
 def _split_rows(fn, mesh, axes: tuple, n_shared: int):
     """``fn`` (a stored rows program: every output row depends on its input row only, the
     result's ``t`` on the shared arguments only) as one ``shard_map`` over ``mesh``'s axis:
-    each device runs its rows' loop alone, where sharding propagation of the one program
-    made every step of every device wait on the others (the rows' loop conditions reduce
-    over the batch)."""
+    each device runs its rows' loop alone.  The one program sharded by propagation made
+    every step of every device wait on the others (the loop's condition, "any row still
+    running", reduces over the batch)."""
     from jax.sharding import PartitionSpec
 
     rows, same = PartitionSpec(mesh.axis_names[0]), PartitionSpec()
