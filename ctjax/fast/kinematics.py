@@ -240,16 +240,17 @@ def _passive_jacobian(params: Params, q: jax.Array) -> jax.Array:
     def legs(v):  # V3 over legs → (3 legs, 3 components, batch)
         return jnp.stack(jnp.broadcast_arrays(*v), 1)
 
-    def half(link, length, turn_P, angle_cols, q_cols):
-        cols = ([zero] * 6 if q_cols is None else q_cols) + unit + turn_P
+    def half(link, length, q_cols=None):
+        """The 9 rows of one half; ``q_cols``: its columns of Q's pose (the upper half's)."""
+        turn_P = [legs(_cross(_expand(e), link.r)) for e in eP]
         tip = legs(_mul(-length, link.x))
         turn = [tip * leg[j] for j in range(3)]
-        cols += (turn + [zero] * 3) if angle_cols == "upper" else ([zero] * 3 + turn)
+        angles = [zero] * 3 + turn if q_cols is None else turn + [zero] * 3  # a_u, then a_d
+        cols = ([zero] * 6 if q_cols is None else q_cols) + unit + turn_P + angles
         return jnp.stack(cols, 2).reshape((9, 18) + jnp.shape(q)[1:])
 
-    lo = half(g.lo, _length(params, "Ld"), [legs(_cross(_expand(e), g.lo.r)) for e in eP], "lower", None)
-    q_cols = [-u for u in unit] + [-legs(_cross(_expand(e), g.s)) for e in eQ]
-    up = half(g.up, _length(params, "Lu"), [legs(_cross(_expand(e), g.up.r)) for e in eP], "upper", q_cols)
+    lo = half(g.lo, _length(params, "Ld"))
+    up = half(g.up, _length(params, "Lu"), [-u for u in unit] + [-legs(_cross(_expand(e), g.s)) for e in eQ])
     return jnp.concatenate([lo, up])
 
 

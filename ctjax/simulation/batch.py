@@ -19,6 +19,7 @@ from typing import Any, NamedTuple
 import jax
 import jax.numpy as jnp
 import numpy as np
+from jax.sharding import NamedSharding, PartitionSpec
 
 from ctjax._api import public
 from ctjax.backend import Backend, backend
@@ -271,8 +272,6 @@ def _split_rows(fn, mesh, axes: tuple, n_shared: int):
     each device runs its rows' loop alone.  The one program sharded by propagation made
     every step of every device wait on the others (the loop's condition, "any row still
     running", reduces over the batch)."""
-    from jax.sharding import PartitionSpec
-
     rows, same = PartitionSpec(mesh.axis_names[0]), PartitionSpec()
     in_specs = tuple(rows if ax == 0 else same for ax in axes) + (same,) * n_shared
     out_specs = SimulationResult(*(same if name == "t" else rows for name in SimulationResult._fields))
@@ -289,6 +288,7 @@ def run_chunks(fn, plan: ChunkPlan, B: int, batched_args: list, axes: tuple, sha
     returns the chunks' results, trimmed to their rows."""
     if mesh is not None:
         fn = _split_rows(fn, mesh, tuple(axes), len(shared))
+        shard = NamedSharding(mesh, PartitionSpec(mesh.axis_names[0]))
     outs = []
     bar = progress_bar(plan.n_chunks, f"simulate ({B} trajectories)", "chunks", enabled=progress_on)
     for c in range(plan.n_chunks):
@@ -296,9 +296,6 @@ def run_chunks(fn, plan: ChunkPlan, B: int, batched_args: list, axes: tuple, sha
         args = [_pad_to(_take(a, slice(lo, hi)), plan.chunk) if ax == 0 else a
                 for a, ax in zip(batched_args, axes, strict=True)]
         if mesh is not None:
-            from jax.sharding import NamedSharding, PartitionSpec
-
-            shard = NamedSharding(mesh, PartitionSpec(mesh.axis_names[0]))
             args = [jax.device_put(a, shard) if ax == 0 else a
                     for a, ax in zip(args, axes, strict=True)]
         out = fn(*args, *shared)
