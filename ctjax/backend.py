@@ -60,6 +60,9 @@ class Backend(NamedTuple):
       ``steps`` RK4 steps of every row, efforts linear from ``u0`` to ``u1`` over all of them,
       with one projection per step fewer (:func:`ctjax.integrators.rk4_steps`); returns
       ``(x_end, xp_end, converged (B,))``;
+    * ``rk4_interval_jacobian_batch(params, x, xp_guess, u0, u1, dt, steps)``: the same and each
+      row's Jacobian ``∂x_end/∂(x, u0, u1)`` (B, 12, 24); returns ``(x_end, xp_end,
+      converged, jacobian)``;
     * ``rk4_carried_rows(params, X (B, 12), K1 (B, 12), W, t, h, efforts_row, data, data_axes,
       deps)``: one RK4 step of length ``h`` (s) of every row from time ``t`` (s) under a control
       law, its first slope ``K1`` carried in and the next one returned
@@ -94,6 +97,7 @@ class Backend(NamedTuple):
     rk4_step: Callable
     rk4_step_batch: Callable
     rk4_interval_batch: Callable
+    rk4_interval_jacobian_batch: Callable
     rk4_carried_rows: Callable
     rk_stages_rows: Callable
     warm_rows: Callable
@@ -196,6 +200,28 @@ def _rk4_interval_batch(params: Params, x, xp_guess, u0, u1, dt, steps):
     return jax.vmap(one)(x, xp_guess, u0, u1)
 
 
+def interval_jacobian_by_jvp(rk4_interval_batch: Callable) -> Callable:
+    """``rk4_interval_jacobian_batch`` from a backend's ``rk4_interval_batch``: forward-mode
+    autodiff through its rollout, the JVP ``vmap``-ed over 24 tangents, each seeding one
+    input of every row at once (the rows are independent), the primal computed once.  The
+    reference backend's, and what the fast path's variational equations are tested against."""
+    def jacobian(params, x, xp_guess, u0, u1, dt, steps):
+        n = x.shape[0]
+        eye = jnp.eye(24)  # tangent k seeds input k of (x (12), u0 (6), u1 (6))
+        seed = lambda lo, hi: jnp.broadcast_to(eye[:, None, lo:hi], (24, n, hi - lo))  # noqa: E731
+
+        def ends(x_, a, b):
+            xe, xpe, ok = rk4_interval_batch(params, x_, xp_guess, a, b, dt, steps)
+            return xe, (xpe, ok)
+
+        xe, S, (xpe, ok) = jax.vmap(
+            lambda s, d0, d1: jax.jvp(ends, (x, u0, u1), (s, d0, d1), has_aux=True),
+            out_axes=(None, 0, None))(seed(0, 12), seed(12, 18), seed(18, 24))
+        return xe, xpe, ok, jnp.transpose(S, (1, 2, 0))
+
+    return jacobian
+
+
 def _rk4_carried_rows_vmapped(params, X, K1, W, t, h, efforts_row, data, data_axes, deps,
                               params_axis=None):
     """``rk4_carried_rows`` of the reference: ``vmap`` of the unbatched step (``W`` is ``XP``)."""
@@ -257,6 +283,7 @@ _TABLE = {
         rk4_step=fast.rk4_step,
         rk4_step_batch=fast.rk4_step_batch,
         rk4_interval_batch=fast.rk4_interval_batch,
+        rk4_interval_jacobian_batch=fast.rk4_interval_jacobian_batch,
         rk4_carried_rows=_rk4_carried_rows_fast,
         rk_stages_rows=_rk_stages_rows_fast,
         warm_rows=fast.warm_rows,
@@ -278,6 +305,7 @@ _TABLE = {
         rk4_step=_rk4_step,
         rk4_step_batch=jax.vmap(_rk4_step, in_axes=(None, 0, 0, 0, 0, None)),
         rk4_interval_batch=_rk4_interval_batch,
+        rk4_interval_jacobian_batch=interval_jacobian_by_jvp(_rk4_interval_batch),
         rk4_carried_rows=_rk4_carried_rows_vmapped,
         rk_stages_rows=_rk_stages_rows_vmapped,
         warm_rows=lambda XP, X: jnp.asarray(XP, jnp.float64),

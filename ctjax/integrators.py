@@ -195,3 +195,48 @@ def rk4_steps(derivative, inputs, x, xp_guess, h, m, deps=()):
     K0, xp_guess = carry_init((K0, xp_guess), (x, xp_guess, deps))
     x_end, _, xp_end, ok = jax.lax.fori_loop(0, 4 * m + 1, body, (x, K0, xp_guess, ok0))
     return x_end, xp_end, ok
+
+
+def rk4_steps_jacobian(derivative_jacobian, x, xp_guess, u0, u1, h, m):
+    """:func:`rk4_steps` with efforts linear from ``u0`` to ``u1`` over the ``m`` steps, and
+    the Jacobian of the end state ``∂x_end/∂(x, u0, u1)`` (12, 24, ...) by the variational
+    equations of the scheme.
+
+    ``derivative_jacobian(x, u, xp_guess) -> (xdot, xp, converged, A)``, with ``A`` (6, 18,
+    ...) the acceleration rows' ``∂Ẍa/∂(Xa, Ẋa, u)``: a stage's slope ``k = f(x_i, u_i)`` has
+    the tangent ``dk = [dẊa; A_x dx_i + A_u du_i]``, and ``dx_i``, ``du_i`` follow the
+    tableau as the stage states and efforts do, so the result is the derivative of the
+    discrete map, not of the ODE.  One loop of ``4m + 1`` evaluations as in
+    :func:`rk4_steps` (the last one's Jacobian is not used).  Where the backend's
+    ``A`` is cheaper than 24 tangents through the rollout (efforts enter linearly, rates
+    skip the kinematics), so is this.  Returns ``(x_end, xp_end, converged, S)``.
+    """
+    x = jnp.asarray(x, jnp.float64)
+    A = jnp.asarray(RK4_A, x.dtype)
+    B = jnp.asarray(RK4_B, x.dtype)
+    C = jnp.asarray(RK4_C, x.dtype)
+    batch = x.shape[1:]
+
+    def body(i, carry):
+        xs, S, K, dK, xp, ok = carry
+        j, s = i // 4, i % 4
+        xi = xs + h * jnp.tensordot(A[s], K, axes=1)
+        dxi = S + h * jnp.tensordot(A[s], dK, axes=1)
+        a = (j + C[s]) / m
+        ki, xpi, oki, Ai = derivative_jacobian(xi, u0 + a * (u1 - u0), xp)
+        Au = Ai[:, 12:]
+        dacc = jnp.einsum("ij...,jc...->ic...", Ai[:, :12], dxi)
+        dacc = dacc + jnp.concatenate([jnp.zeros_like(Au, shape=(6, 12) + batch), (1 - a) * Au, a * Au], axis=1)
+        K = K.at[s].set(ki)
+        dK = dK.at[s].set(jnp.concatenate([dxi[6:], dacc]))
+        xs = jnp.where(s == 3, xs + h * jnp.tensordot(B, K, axes=1), xs)
+        S = jnp.where(s == 3, S + h * jnp.tensordot(B, dK, axes=1), S)
+        return xs, S, K, dK, xpi, ok & oki
+
+    S0 = jnp.broadcast_to(jnp.eye(12, 24, dtype=x.dtype).reshape((12, 24) + (1,) * len(batch)),
+                          (12, 24) + batch)
+    K0 = jnp.zeros_like(x, shape=(4, *x.shape))
+    dK0 = jnp.zeros_like(x, shape=(4, 12, 24) + batch)
+    ok0 = jnp.ones_like(x[0], dtype=bool)
+    x_end, S, _, _, xp_end, ok = jax.lax.fori_loop(0, 4 * m + 1, body, (x, S0, K0, dK0, xp_guess, ok0))
+    return x_end, xp_end, ok, S

@@ -315,6 +315,32 @@ def test_interval_of_steps_equals_one_step_at_a_time(params, states):
     _close(xpi, xpe, TOL_Q, "xp after the interval")
 
 
+# The variational equations and forward mode through the rollout are the same arithmetic
+# rearranged: the Jacobian entries (up to about 5) agree to round-off.
+TOL_INTERVAL_JAC = 1e-12
+
+
+def test_interval_jacobian_equals_autodiff_through_the_rollout(params, states):
+    """``rk4_interval_jacobian_batch`` (the RK4 steps' variational equations, each stage's
+    ``∂Ẍa/∂(Xa, Ẋa, u)`` from the closed-form tangents) against forward-mode autodiff through
+    ``rk4_interval_batch`` (24 JVPs, ``ctjax.backend.interval_jacobian_by_jvp``), and its end
+    state against the rollout's.  Fails when a stage's efforts are mixed up (checked: swapping
+    ``a`` and ``1 − a`` gives an error of 1.2e-5)."""
+    from ctjax.backend import interval_jacobian_by_jvp
+
+    m, dt = 3, 2e-3
+    x = jnp.concatenate([states["xa"][:3], states["xad"][:3]], axis=1)
+    guess, u0 = states["guess"][:3], states["eff"][:3]
+    u1 = 1.5 * u0[::-1]
+    var = jax.jit(fast.rk4_interval_jacobian_batch, static_argnames="steps")(params, x, guess, u0, u1, dt,
+                                                                             steps=m)
+    ref = jax.jit(interval_jacobian_by_jvp(fast.rk4_interval_batch), static_argnums=6)(
+        params, x, guess, u0, u1, dt, m)
+    assert bool(var[2].all()) and bool(ref[2].all())
+    _close(var[0], ref[0], 1e-13, "x after the interval")
+    _close(var[3], ref[3], TOL_INTERVAL_JAC, "jacobian")
+
+
 # Central differences of the state derivative with step 1e-6: truncation ~1e-12 · (third derivative of ẋ), round-off
 # ~1e-16 · |ẋ| / 1e-6 ~ 1e-8 for |ẋ| ~ 100; so 1e-6 of the Jacobian's scale separates them.
 RTOL_FD_JAC = 1e-6

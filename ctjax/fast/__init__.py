@@ -47,6 +47,7 @@ from ctjax.fast.dynamics import (
 from ctjax.fast.integrate import (
     rk4_carried_rows,
     rk4_interval_batch,
+    rk4_interval_jacobian_batch,
     rk4_law_batch,
     rk4_step,
     rk4_step_batch,
@@ -71,7 +72,8 @@ __all__ = [
     "forward_kinematics", "forward_dynamics", "reduced_model", "reduced_model_fast",
     "state_derivative", "rk4_step", "rk4_law_batch", "inverse_dynamics", "loop_residual",
     "singularity_measure", "passive_constraint_jacobian",
-    "forward_kinematics_batch", "forward_dynamics_batch", "rk4_step_batch", "rk4_interval_batch", "state_jacobian_rows",
+    "forward_kinematics_batch", "forward_dynamics_batch", "rk4_step_batch", "rk4_interval_batch",
+    "rk4_interval_jacobian_batch", "state_jacobian_rows",
     "inverse_dynamics_batch", "rk_stages_rows", "rk4_carried_rows", "warm_rows", "warm_xp", "CHUNK", "PACK_BYTES",
 ]
 # Internals that tests read: _cfg, _geometry, _wrench_rows, _factor_small, _solve, _solve_t, _pack.

@@ -323,6 +323,41 @@ def _forward_dynamics_jvp(primals, tangents):
     return xs, dxs
 
 
+def _forward_dynamics_jacobian(params: Params, q, xad, efforts):
+    """:func:`_forward_dynamics_rates` and the Jacobian ``∂Ẍa/∂(Xa, Ẋa, F̄)`` (6, 18, B) along
+    the loop-closure manifold, at a closed ``q`` (24, B).
+
+    The rule of :func:`_forward_dynamics`, ``dẌa = M̃⁻¹(dF̄ − dID)``, for 18 unit directions
+    at once: an actuator position moves ``q`` by the passive rates at a unit actuator rate
+    (the implicit-function tangent of forward kinematics, no Newton solve), an actuator rate
+    only ``Ẋa``; both go through the inverse dynamics' tangent as one batch of 12.  An effort
+    enters linearly, its column is ``M̃⁻¹ e_j`` with no tangent at all.  All 18 right-hand
+    sides share one solve with ``M̃``'s factor.  The variational equations of
+    :func:`ctjax.integrators.rk4_steps_jacobian` chain these.
+    """
+    st = _state(params, q)
+    terms, x, u = _fd_solve(params, st, xad, efforts)
+    xs = jnp.stack(x)
+    eye = jnp.eye(6, dtype=xad.dtype)
+
+    def unit(e):
+        return jnp.broadcast_to(e[:, None], xad.shape)
+
+    def id_at(st_, v_):
+        return _inverse_dynamics_at(params, st_, v_, xs)[0]
+
+    def along(e):  # e (12,): a direction of (Xa, Ẋa)
+        dq = _dq_from_twist(q, _rates(params, st, unit(e[:6])), unit(e[:6]))
+        _, dst = jax.jvp(lambda q_: _state(params, q_), (q,), (dq,))
+        return jax.jvp(id_at, (st, xad), (dst, unit(e[6:])))[1]
+
+    dtau = jax.vmap(along)(jnp.eye(12, dtype=xad.dtype))  # (12, 6, B)
+    rhs = [jnp.concatenate([-dtau[:, i], jnp.broadcast_to(eye[i][:, None], (6,) + xad.shape[1:])])
+           for i in range(6)]
+    J = jnp.stack(_mass_solve(terms, rhs))
+    return xs, lax.stop_gradient(_dq_from_twist(q, u, xad)[:18]), J
+
+
 @jax.custom_jvp
 def _forward_dynamics_rates(params: Params, q, xad, efforts):
     """:func:`_forward_dynamics` and the passive coordinates' rates ``q̇_p`` (18, B) at

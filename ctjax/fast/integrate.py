@@ -12,9 +12,17 @@ from jax import lax
 
 from ctjax._api import public
 from ctjax.fast._algebra import _col, _f64, _in_chunks, _params_to_cols, _rows_to_cols
-from ctjax.fast.dynamics import _forward_dynamics_rates
+from ctjax.fast.dynamics import _forward_dynamics_jacobian, _forward_dynamics_rates
 from ctjax.fast.kinematics import _forward_kinematics
-from ctjax.integrators import explicit_rk_stages, interval_inputs, linear_inputs, rk4, rk4_carried, rk4_steps
+from ctjax.integrators import (
+    explicit_rk_stages,
+    interval_inputs,
+    linear_inputs,
+    rk4,
+    rk4_carried,
+    rk4_steps,
+    rk4_steps_jacobian,
+)
 from ctjax.params import Params
 
 
@@ -89,6 +97,24 @@ def _rk4_interval(params: Params, x, xp_guess, u0, u1, dt, m):
     return x_end, jnp.concatenate([w.lo, w.up]), ok
 
 
+def _state_derivative_jacobian(params: Params, x, efforts, warm: _Warm):
+    """:func:`_state_derivative_core` and ``∂Ẍa/∂(Xa, Ẋa, efforts)`` (6, 18, B)
+    (:func:`ctjax.fast.dynamics._forward_dynamics_jacobian`)."""
+    sol = _forward_kinematics(params, x[:6], _guess(warm, x[:6]))
+    xadd, qp_dot, J = _forward_dynamics_jacobian(params, sol.q, x[6:], efforts)
+    xp = sol.q[:18]
+    return (jnp.concatenate([x[6:], xadd]),
+            _Warm(xp[:9], xp[9:], x[:6], x[6:], qp_dot[:9], qp_dot[9:]), sol.converged, J)
+
+
+def _rk4_interval_jacobian(params: Params, x, xp_guess, u0, u1, dt, m):
+    """:func:`_rk4_interval` and ``∂x_end/∂(x, u0, u1)`` (12, 24, B)
+    (:func:`ctjax.integrators.rk4_steps_jacobian`)."""
+    x_end, w, ok, S = rk4_steps_jacobian(lambda xs, u, w: _state_derivative_jacobian(params, xs, u, w),
+                                         x, _warm(xp_guess, x[:6]), u0, u1, dt, m)
+    return x_end, jnp.concatenate([w.lo, w.up]), ok, S
+
+
 @public(shapes={"x": (12,), "efforts": (6,), "xp_guess": (18,)})
 def state_derivative(params: Params, x: jax.Array, efforts: jax.Array, xp_guess: jax.Array):
     """``ẋ = [Ẋa, Ẍa]`` (12,) (Eq. 36); same as :func:`ctjax.simulation.state_derivative`.
@@ -156,6 +182,20 @@ def rk4_interval_batch(params: Params, x: jax.Array, xp_guess: jax.Array, u0: ja
     xn, xp, ok = _in_chunks(lambda *a: _rk4_interval(params, *a, dt, steps),
                             *_rows_to_cols(x, xp_guess, u0, u1))
     return xn.T, xp.T, ok
+
+
+@public(shapes={"x": (None, 12), "xp_guess": (None, 18), "u0": (None, 6), "u1": (None, 6), "dt": ()},
+        static_argnames=("steps",))
+def rk4_interval_jacobian_batch(params: Params, x: jax.Array, xp_guess: jax.Array, u0: jax.Array,
+                                u1: jax.Array, dt: float | jax.Array, steps: int):
+    """:func:`rk4_interval_batch` and each row's Jacobian ``∂x_end/∂(x, u0, u1)`` (B, 12, 24)
+    of the discrete map (the RK4 steps' variational equations), equal to forward-mode
+    autodiff through :func:`rk4_interval_batch` to round-off at about a third of its cost.
+    Returns ``(x_end (B, 12), xp_end (B, 18), converged (B,), jacobian (B, 12, 24))``.
+    """
+    xn, xp, ok, S = _in_chunks(lambda *a: _rk4_interval_jacobian(params, *a, dt, steps),
+                               *_rows_to_cols(x, xp_guess, u0, u1))
+    return xn.T, xp.T, ok, jnp.transpose(S, (2, 0, 1))
 
 
 @public(shapes={"x": (None, 12), "xp_guess": (None, 18), "dt": ()}, jit=False)

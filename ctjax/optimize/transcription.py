@@ -118,27 +118,13 @@ def on_first_device(fn, devices: int):
 
 
 def segments_jacobian(params, problem, X0, XP0, Ua, Ub, dynamics, devices: int = 1):
-    """:func:`segments` and ``∂Φ/∂(x_k, u_k, u_{k+1})`` (N, 12, 24) by forward mode: the
-    JVP of :func:`segments` ``vmap``-ed over 24 tangents, each seeding one input of every
-    segment at once (the segments are independent), the primal computed once.  ``devices``:
-    the segments split over that many devices (:func:`split_segments`)."""
-    return split_segments(lambda *a: _segments_jacobian(params, problem, *a, dynamics), devices,
-                          X0, XP0, Ua, Ub)
-
-
-def _segments_jacobian(params, problem, X0, XP0, Ua, Ub, dynamics):
-    n = X0.shape[0]
-    eye = jnp.eye(24)  # tangent k seeds input k of (x_k (12), u_k (6), u_{k+1} (6))
-    seed = lambda lo, hi: jnp.broadcast_to(eye[:, None, lo:hi], (24, n, hi - lo))
-
-    def ends(x, a, b):
-        xe, xpe, ok = segments(params, problem, x, XP0, a, b, dynamics)
-        return xe, (xpe, ok)
-
-    xe, S, (xpe, ok) = jax.vmap(
-        lambda s, d0, d1: jax.jvp(ends, (X0, Ua, Ub), (s, d0, d1), has_aux=True),
-        out_axes=(None, 0, None))(seed(0, 12), seed(12, 18), seed(18, 24))
-    return xe, xpe, ok, jnp.transpose(S, (1, 2, 0))
+    """:func:`segments` and ``∂Φ/∂(x_k, u_k, u_{k+1})`` (N, 12, 24): the backend's
+    ``rk4_interval_jacobian_batch`` (on the fast path the RK4 steps' variational equations).
+    ``devices``: the segments split over that many devices (:func:`split_segments`)."""
+    be = backend(dynamics)
+    return split_segments(
+        lambda *a: be.rk4_interval_jacobian_batch(params, *a, problem.dt, problem.steps_per_interval),
+        devices, X0, XP0, Ua, Ub)
 
 
 def continuity(params, problem, x_start, x_goal, efforts, X_inner, XP, dynamics="fast"):
