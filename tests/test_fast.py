@@ -315,30 +315,33 @@ def test_interval_of_steps_equals_one_step_at_a_time(params, states):
     _close(xpi, xpe, TOL_Q, "xp after the interval")
 
 
-# The variational equations and forward mode through the rollout are the same arithmetic
-# rearranged: the Jacobian entries (up to about 5) agree to round-off.
-TOL_INTERVAL_JAC = 1e-12
+# Central differences of the interval map with a step of 1e-6: truncation ~1e-12 times its third
+# derivative, the kinematics solves' round-off ~1e-16 / 1e-6 ~ 1e-10; so 1e-8 of the Jacobian's
+# scale separates them from a wrong column (an effort column mixed up is off by 3.5e-5, see below).
+RTOL_FD_INTERVAL = 1e-8
 
 
-def test_interval_jacobian_equals_autodiff_through_the_rollout(params, states):
+def test_interval_jacobian_matches_differences_of_the_rollout(params, states):
     """``rk4_interval_jacobian_batch`` (the RK4 steps' variational equations, each stage's
-    ``∂Ẍa/∂(Xa, Ẋa, u)`` from the closed-form tangents) against forward-mode autodiff through
-    ``rk4_interval_batch`` (24 JVPs, ``ctjax.backend.interval_jacobian_by_jvp``), and its end
-    state against the rollout's.  Fails when a stage's efforts are mixed up (checked: swapping
-    ``a`` and ``1 − a`` gives an error of 1.2e-5)."""
-    from ctjax.backend import interval_jacobian_by_jvp
-
-    m, dt = 3, 2e-3
+    ``∂Ẍa/∂(Xa, Ẋa, u)`` from closed-form tangents) against central differences of
+    ``rk4_interval_batch``, all 24 inputs of 3 rows, and its end state against the rollout's
+    (the program of :func:`test_interval_of_steps_equals_one_step_at_a_time`).  Measured error
+    1.6e-10 at a scale of 1.1; it fails when a stage's efforts are mixed up (checked: swapping
+    ``a`` and ``1 − a`` gives 3.5e-5)."""
+    m, dt, h = 5, 2e-3, 1e-6
     x = jnp.concatenate([states["xa"][:3], states["xad"][:3]], axis=1)
     guess, u0 = states["guess"][:3], states["eff"][:3]
-    u1 = 1.5 * u0[::-1]
-    var = jax.jit(fast.rk4_interval_jacobian_batch, static_argnames="steps")(params, x, guess, u0, u1, dt,
-                                                                             steps=m)
-    ref = jax.jit(interval_jacobian_by_jvp(fast.rk4_interval_batch), static_argnums=6)(
-        params, x, guess, u0, u1, dt, m)
-    assert bool(var[2].all()) and bool(ref[2].all())
-    _close(var[0], ref[0], 1e-13, "x after the interval")
-    _close(var[3], ref[3], TOL_INTERVAL_JAC, "jacobian")
+    u1 = u0[::-1]
+    xe, _, ok, J = jax.jit(fast.rk4_interval_jacobian_batch, static_argnames="steps")(
+        params, x, guess, u0, u1, dt, steps=m)
+    roll = jax.jit(fast.rk4_interval_batch, static_argnames="steps")
+    w = jnp.concatenate([x, u0, u1], axis=1)  # (3, 24): the inputs the Jacobian is taken in
+    end = lambda w_: roll(params, w_[:, :12], guess, w_[:, 12:18], w_[:, 18:], dt, steps=m)[0]  # noqa: E731
+    assert bool(ok.all())
+    _close(xe, end(w), 1e-13, "x after the interval")
+    fd = np.stack([np.asarray(end(w.at[:, k].add(h)) - end(w.at[:, k].add(-h))) / (2 * h)
+                   for k in range(24)], axis=-1)  # (3, 12, 24)
+    _close(J, fd, RTOL_FD_INTERVAL, "jacobian")
 
 
 # Central differences of the state derivative with step 1e-6: truncation ~1e-12 · (third derivative of ẋ), round-off
