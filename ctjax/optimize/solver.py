@@ -303,10 +303,10 @@ def _trial(params, problem, opts: SolverOptions, su: _Setup, s: _State, axis=Non
     step (under ``vmap`` both branches run)."""
     first = s.k == 0
     z_try = s.z + s.alpha * s.dz
-    # the trial's residuals and their Jacobian in one forward-mode pass (24 tangents through
-    # the rollout, the primal computed once): a rejected trial pays for a Jacobian it does
-    # not use, but the program holds one copy of the rollout instead of two (half the
-    # compile), and under vmap both branches of the cond below would run anyway
+    # the trial's residuals and their Jacobian in one pass through the segments (the RK4
+    # steps' variational equations): a rejected trial pays for a Jacobian it does not use,
+    # but the program holds one copy of the rollout instead of two (half the compile), and
+    # under vmap both branches of the cond below would run anyway
     c_t, C_t, ok_t, xp_t, Jac_t = linearize(params, problem, su.x_start, su.x_goal, z_try, s.xp,
                                             opts.dynamics, opts.devices)
     theta_s = _theta(s.c, s.g)  # at the accepted point
