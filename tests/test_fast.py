@@ -350,7 +350,7 @@ RTOL_FD_JAC = 1e-6
 
 
 def test_state_jacobian_rows_match_differences(params, states):
-    """``state_jacobian_rows`` (one forward-mode pass over 12 n columns) against central
+    """``state_jacobian_rows`` (the acceleration rows of one slope evaluation's Jacobian) against central
     differences of the state derivative, column by column, at two states."""
     x = jnp.concatenate([states["xa"][:2], states["xad"][:2]], axis=1)
     u, guess = states["eff"][:2], states["guess"][:2]

@@ -132,15 +132,14 @@ def state_jacobian_rows(params: Params, x: jax.Array, efforts: jax.Array, xp_gue
     """``∂ẋ/∂x`` (n, 12, 12) (Eq. 36 linearised, efforts held fixed) at rows ``x`` (n, 12), with
     ``efforts`` (n, 6) and passive warm starts ``xp_guess`` (n, 18).
 
-    One forward-mode pass of the batch-last state derivative over ``12 n`` columns (row ``i``
-    repeated once per direction ``k``, seeded with ``e_k``): the program is one JVP of the model,
-    where ``vmap`` of ``jax.jacfwd`` would trace two more transformations of it.
+    ``[[0, I], [∂Ẍa/∂Xa, ∂Ẍa/∂Ẋa]]`` with the acceleration rows from one slope evaluation of
+    :func:`_state_derivative_jacobian`, the evaluation the optimiser's variational equations use.
     """
-    n = x.shape[0]
-    X, U, XP = (jnp.repeat(a.T, 12, axis=1) for a in _f64(x, efforts, xp_guess))
-    V = jnp.tile(jnp.eye(12), (1, n))  # column 12 i + k: direction e_k at row i
-    _, dx = jax.jvp(lambda xs: _state_derivative(params, xs, U, _warm(XP, xs[:6]))[0], (X,), (V,))
-    return dx.T.reshape(n, 12, 12).transpose(0, 2, 1)
+    x, efforts, xp_guess = _f64(x, efforts, xp_guess)
+    X = x.T
+    J = _state_derivative_jacobian(params, X, efforts.T, _warm(xp_guess.T, X[:6]))[3]  # (6, 18, n)
+    upper = jnp.broadcast_to(jnp.eye(6, 12, 6, dtype=X.dtype)[:, :, None], (6, 12, X.shape[1]))
+    return jnp.transpose(jnp.concatenate([upper, J[:, :12]]), (2, 0, 1))
 
 
 @public(shapes={"x": (12,), "xp_guess": (18,), "u0": (6,), "u1": (6,), "dt": ()})
