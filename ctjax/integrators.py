@@ -233,8 +233,9 @@ def rk4_steps_jacobian(derivative_jacobian, x, xp_guess, u0, u1, h, m):
         S = jnp.where(s == 3, S + h * jnp.tensordot(B, dK, axes=1), S)
         return xs, S, K, dK, xpi, ok & oki
 
-    S0 = jnp.broadcast_to(jnp.eye(12, 24, dtype=x.dtype).reshape((12, 24) + (1,) * len(batch)),
-                          (12, 24) + batch)
+    # built from x, as explicit_rk_stages' carries, so that under shard_map they vary as x does
+    S0 = jnp.zeros_like(x, shape=(12, 24) + batch) + jnp.eye(12, 24, dtype=x.dtype).reshape(
+        (12, 24) + (1,) * len(batch))
     K0 = jnp.zeros_like(x, shape=(4, *x.shape))
     dK0 = jnp.zeros_like(x, shape=(4, 12, 24) + batch)
     ok0 = jnp.ones_like(x[0], dtype=bool)

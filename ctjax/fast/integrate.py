@@ -189,7 +189,7 @@ def rk4_interval_jacobian_batch(params: Params, x: jax.Array, xp_guess: jax.Arra
                                 u1: jax.Array, dt: float | jax.Array, steps: int):
     """:func:`rk4_interval_batch` and each row's Jacobian ``∂x_end/∂(x, u0, u1)`` (B, 12, 24)
     of the discrete map (the RK4 steps' variational equations), equal to forward-mode
-    autodiff through :func:`rk4_interval_batch` to round-off at about a third of its cost.
+    autodiff through :func:`rk4_interval_batch` to round-off, at under half its cost.
     Returns ``(x_end (B, 12), xp_end (B, 18), converged (B,), jacobian (B, 12, 24))``.
     """
     xn, xp, ok, S = _in_chunks(lambda *a: _rk4_interval_jacobian(params, *a, dt, steps),
