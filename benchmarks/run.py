@@ -29,8 +29,8 @@ all cores), Pinocchio (``constraintDynamics`` on the bridge model) and the CasAD
 bridge or package is missing.  Every figure is the median of repeated timings after a
 warm-up, with ``block_until_ready``.  Prints a markdown table and, with ``--json``,
 writes the numbers (keys ``fd_eval_us``, ``rk4_step_us``, ``id_us``, ``simulate_us``,
-``grad_over_forward``, ``compile_s``, ``memory_mb``, ``machine`` (with the CPU's vector
-extensions), ...).
+``grad_over_forward``, ``compile_s``, ``compile_split_s`` (each compile's tracing, lowering and
+XLA seconds), ``memory_mb``, ``machine`` (with the CPU's vector extensions), ...).
 
 ``--quick`` (about 40 s here) measures the forward dynamics (one call, batch 1024), the
 RK4 step and the inverse dynamics at batch 1024, and the peers; it keeps every key, with
@@ -55,6 +55,7 @@ import sys
 import time
 from functools import partial
 from pathlib import Path
+from typing import NamedTuple
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
@@ -83,14 +84,37 @@ def _median_time(fn, repeats: int, inner: int = 1) -> float:
     return statistics.median(times)
 
 
+class CompileTime(NamedTuple):
+    """Seconds of one compile: in all, and its tracing (Python), lowering and XLA's compile."""
+
+    total: float
+    trace: float
+    lower: float
+    xla: float
+
+
 def _compile(fn, *args):
-    """Jit, lower and compile ``fn`` at ``args``; return (compiled, seconds)."""
+    """Jit, trace, lower and compile ``fn`` at ``args``; return ``(compiled, CompileTime)``."""
     t0 = time.perf_counter()
-    compiled = jax.jit(fn).lower(*args).compile()
-    dt = time.perf_counter() - t0
+    traced = jax.jit(fn).trace(*args)
+    t1 = time.perf_counter()
+    lowered = traced.lower()
+    t2 = time.perf_counter()
+    compiled = lowered.compile()
+    t3 = time.perf_counter()
     name = getattr(fn, "__name__", None) or getattr(getattr(fn, "func", None), "__name__", "?")
-    print(f"[bench] compiled {name} in {dt:.1f} s", file=sys.stderr, flush=True)
-    return compiled, dt
+    print(f"[bench] compiled {name} in {t3 - t0:.1f} s (trace {t1 - t0:.1f}, lower {t2 - t1:.1f}, "
+          f"xla {t3 - t2:.1f})", file=sys.stderr, flush=True)
+    return compiled, CompileTime(t3 - t0, t1 - t0, t2 - t1, t3 - t2)
+
+
+def _record_compiles(out, comp) -> None:
+    """``comp`` (name → seconds or :class:`CompileTime`) into ``out["compile_s"]`` (totals)
+    and ``out["compile_split_s"]`` (trace, lower, xla where split)."""
+    for k, v in comp.items():
+        out["compile_s"][k] = v.total if isinstance(v, CompileTime) else v
+        if isinstance(v, CompileTime):
+            out.setdefault("compile_split_s", {})[k] = {"trace": v.trace, "lower": v.lower, "xla": v.xla}
 
 
 def _temp_mb(compiled) -> float | None:
@@ -227,7 +251,7 @@ def bench_ctjax(params, cfg, out):
     out["fd_eval_us"].update(fd_us)
     out["rk4_step_us"].update(rk_us)
     out["id_us"].update(id_us)
-    out["compile_s"].update(comp)
+    _record_compiles(out, comp)
     out["memory_mb"].update(mem)
     return Q, XAD, EFF
 
@@ -544,8 +568,11 @@ def table(out) -> str:
                      f"gradient {_fmt(r.get('grad_s'), ' s')}; target ≤ 4"))
     lines = ["| quantity | ctjax | peers / target |", "|---|---|---|"]
     lines += [f"| {a} | {_fmt(b)} | {c} |" for a, b, c in rows]
-    lines += ["", "| compiled function | compile (s) |", "|---|---|"]
-    lines += [f"| {k} | {_fmt(v)} |" for k, v in out["compile_s"].items()]
+    split = out.get("compile_split_s", {})
+    lines += ["", "| compiled function | compile (s) | trace | lower | xla |", "|---|---|---|---|---|"]
+    lines += [f"| {k} | {_fmt(v)} | " + " | ".join(_fmt(split.get(k, {}).get(part)) for part in
+                                                  ("trace", "lower", "xla")) + " |"
+              for k, v in out["compile_s"].items()]
     return "\n".join(lines)
 
 

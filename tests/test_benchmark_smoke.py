@@ -49,6 +49,10 @@ def test_benchmark_quick_smoke(tmp_path):
     assert data["fd_eval_us"]["ctjax_b1024"] > 0 and data["rk4_step_us"]["ctjax_b1024"] > 0
     assert "grad_over_forward" in data and data["rollout"]["steps"] is None
     assert data["compile_s"] and "machine" in data and data["disk_cache"] is True
+    # each split compile: its parts are the stages of the total, timed back to back
+    for name, part in data["compile_split_s"].items():
+        total = data["compile_s"][name]
+        assert min(part.values()) >= 0 and abs(sum(part.values()) - total) <= 1e-6 + 1e-6 * total, name
     assert data["fd_max_abs_diff_vs_reference"] < FD_AGREE
     assert "| quantity |" in run.stdout
 
