@@ -203,8 +203,9 @@ def _rk4_interval_batch(params: Params, x, xp_guess, u0, u1, dt, steps):
 def interval_jacobian_by_jvp(rk4_interval_batch: Callable) -> Callable:
     """``rk4_interval_jacobian_batch`` from a backend's ``rk4_interval_batch``: forward-mode
     autodiff through its rollout, the JVP ``vmap``-ed over 24 tangents, each seeding one
-    input of every row at once (the rows are independent), the primal computed once.  The
-    reference backend's, and what the fast path's variational equations are tested against."""
+    input of every row at once (the rows are independent), the primal computed once: the
+    reference backend's (``tests/test_integrators.py`` checks it against the variational
+    equations of :func:`ctjax.integrators.rk4_steps_jacobian`)."""
     def jacobian(params, x, xp_guess, u0, u1, dt, steps):
         n = x.shape[0]
         eye = jnp.eye(24)  # tangent k seeds input k of (x (12), u0 (6), u1 (6))

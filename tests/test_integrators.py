@@ -149,3 +149,46 @@ def test_carried_slope_step_equals_rk4_with_feedback():
     for jac in (jax.jacfwd, jax.jacrev):
         np.testing.assert_allclose(jac(lambda a: carried(x0, a)[0])(g), jac(lambda a: plain(x0, a))(g),
                                    rtol=0, atol=1e-14)
+
+
+# The variational equations and forward mode through the steps are the same products and sums
+# in another order, on O(1) entries: round-off.  Mixing up a stage's effort weights is off by 3e-2.
+TOL_VARIATIONAL = 1e-13
+
+
+def test_variational_jacobian_equals_autodiff_through_the_steps():
+    """``rk4_steps_jacobian`` (the steps' variational equations from each slope's
+    ``∂Ẍa/∂(Xa, Ẋa, u)``) on a linear second-order system ``Ẍa = K Xa + D Ẋa + G u`` (12 states,
+    efforts linear over the interval), against ``ctjax.backend.interval_jacobian_by_jvp`` (the
+    reference backend's: forward mode through ``rk4_steps``) on two rows: the same derivative
+    of the same discrete map, so equal to round-off; the end states equal ``rk4_steps``'."""
+    from ctjax.backend import interval_jacobian_by_jvp
+    from ctjax.integrators import interval_inputs, rk4_steps_jacobian
+
+    rng = np.random.default_rng(5)
+    Amat = jnp.asarray(rng.normal(size=(6, 18)))  # [K, D, G]
+    m, h = 4, 0.05
+
+    def accel(x, u):
+        return Amat[:, :12] @ x + Amat[:, 12:] @ u
+
+    def derivative(x, u, xp):
+        return jnp.concatenate([x[6:], accel(x, u)]), xp, jnp.array(True)
+
+    def interval_batch(params, X, XP, U0, U1, dt, steps):  # a backend's rk4_interval_batch
+        one = lambda x, xp, a, b: rk4_steps(derivative, interval_inputs(a, b, steps), x, xp, dt, steps,  # noqa: E731
+                                            deps=(a, b))
+        return jax.vmap(one)(X, XP, U0, U1)
+
+    def with_jacobian(x, u, xp):
+        k, xp, ok = derivative(x, u, xp)
+        return k, xp, ok, Amat
+
+    X, U0, U1 = (jnp.asarray(rng.normal(size=(2, n))) for n in (12, 6, 6))
+    XP = jnp.zeros((2, 18))
+    ref = interval_jacobian_by_jvp(interval_batch)(None, X, XP, U0, U1, h, m)
+    for i in range(2):
+        xe, _, ok, S = rk4_steps_jacobian(with_jacobian, X[i], XP[i], U0[i], U1[i], h, m)
+        assert bool(ok)
+        np.testing.assert_allclose(xe, ref[0][i], rtol=0, atol=TOL_VARIATIONAL)
+        np.testing.assert_allclose(S, ref[3][i], rtol=0, atol=TOL_VARIATIONAL * float(jnp.abs(ref[3][i]).max()))
